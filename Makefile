@@ -1,0 +1,46 @@
+# One Makefile for people and CI. `make test` and `make demo` set up .venv first.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-stamp
+BENCH_STAMP := $(VENV)/.bench-stamp
+SRC := ellipsoid_ros/ellipsoid_ros
+
+.PHONY: setup test lint unit system demo bench colcon clean
+
+setup: $(STAMP)
+
+$(STAMP): scripts/setup.sh requirements/constraints.txt requirements/runtime.txt requirements/dev.txt ellipsoid_ros/setup.py
+	bash scripts/setup.sh
+	touch $@
+
+$(BENCH_STAMP): $(STAMP) requirements/bench.txt
+	bash scripts/setup.sh --bench
+	touch $@
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check ellipsoid_ros tests bench
+	$(VENV)/bin/ruff format --check ellipsoid_ros tests bench
+	$(VENV)/bin/mypy
+
+# The whole suite: pure core, conversions and nodes in-process, nodes as processes.
+test: lint
+	$(PY) -m pytest
+
+unit: $(STAMP)
+	$(PY) -m pytest tests/core tests/io
+
+system: $(STAMP)
+	$(PY) -m pytest tests/system
+
+demo: $(STAMP)
+	$(VENV)/bin/ellipsoid demo --scenario config/scenarios/paper_obstacle.yaml
+
+bench: $(BENCH_STAMP)
+	$(PY) bench/run_all.py
+
+colcon: $(STAMP)
+	cd ros2_ws && ../$(VENV)/bin/colcon build 
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log

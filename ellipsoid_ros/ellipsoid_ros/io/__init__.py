@@ -1,0 +1,1 @@
+"""Recordings (rosbag2-compatible MCAP), their summaries and plots; no rclpy here."""

@@ -1,0 +1,1 @@
+"""ROS 2 adapters: message conversions and one module per node."""
