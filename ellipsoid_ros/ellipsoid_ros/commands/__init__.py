@@ -1,0 +1,1 @@
+"""Offline subcommands of the ``ellipsoid`` command that need no ROS."""
