@@ -21,3 +21,7 @@ class ParameterError(ValueError):
 
 class RecordingError(ValueError):
     """A folder or file that is not a readable recording, or a topic that is not in it."""
+
+
+class CoarseStepWarning(UserWarning):
+    """Explicit Euler with a step too coarse for the weights (MATH §5a); names the scheme to use instead."""
