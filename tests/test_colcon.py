@@ -1,0 +1,84 @@
+"""``colcon build`` in ros2_ws produces what ``ros2 run ellipsoid_ros <exe>`` needs, and it starts.
+
+There is no ``ros2`` command here, so the test checks what ``ros2 run`` looks up
+(the ament index marker and ``lib/ellipsoid_ros/<exe>``) and starts an installed
+executable in the environment that ``install/setup.sh`` makes.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ellipsoid_ros.cli import EXECUTABLES
+
+ROOT = Path(__file__).resolve().parents[1]
+COLCON = Path(sys.executable).parent / "colcon"
+
+
+@pytest.fixture(scope="module")
+def install_base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("colcon")
+    assert COLCON.exists(), f"colcon is not installed in the venv ({COLCON}); run make setup"
+    result = subprocess.run(
+        [
+            str(COLCON),
+            "--log-base",
+            str(base / "log"),
+            "build",
+            "--base-paths",
+            str(ROOT / "ros2_ws" / "src"),
+            "--build-base",
+            str(base / "build"),
+            "--install-base",
+            str(base / "install"),
+        ],
+        cwd=ROOT / "ros2_ws",
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, f"colcon build failed:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    return base / "install"
+
+
+def _sourced(install: Path, command: str) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in {"PYTHONPATH", "AMENT_PREFIX_PATH"}}
+    return subprocess.run(
+        ["sh", "-c", f". '{install}/setup.sh' && {command}"],
+        env=env,
+        cwd=install.parent,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_install_tree_has_what_ros2_run_needs(install_base: Path) -> None:
+    prefix = install_base / "ellipsoid_ros"
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "ellipsoid_ros").is_file()
+    assert (prefix / "share" / "ellipsoid_ros" / "package.xml").is_file()
+    for exe in EXECUTABLES:
+        path = prefix / "lib" / "ellipsoid_ros" / exe
+        assert path.is_file() and os.access(path, os.X_OK), f"{path} missing or not executable"
+    assert (prefix / "share" / "ellipsoid_ros" / "launch" / "formation.launch.py").is_file()
+    assert (prefix / "share" / "ellipsoid_ros" / "config" / "planner.yaml").is_file()
+    assert (prefix / "share" / "ellipsoid_ros" / "config" / "scenarios" / "paper_obstacle.yaml").is_file()
+
+
+def test_installed_tree_is_the_one_imported(install_base: Path) -> None:
+    result = _sourced(install_base, f"'{sys.executable}' -c 'import ellipsoid_ros; print(ellipsoid_ros.__file__)'")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().startswith(str(install_base)), result.stdout
+
+
+def test_installed_executable_starts(install_base: Path) -> None:
+    exe = install_base / "ellipsoid_ros" / "lib" / "ellipsoid_ros" / "ellipsoid"
+    scenario = install_base / "ellipsoid_ros" / "share" / "ellipsoid_ros" / "config" / "scenarios"
+    result = _sourced(install_base, f"'{exe}' solve '{scenario}/paper_no_obstacle.yaml' --json")
+    assert result.returncode == 0, result.stderr
+    assert '"method": "paper"' in result.stdout.splitlines()[-1]
