@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from .validation import FloatArray
 ObstacleKey = tuple[str, int]
 
 
-class Phase(str, Enum):
+class Phase(StrEnum):
     """What the manoeuvre is doing."""
 
     #: No target yet: the container stays where it is.
@@ -404,7 +404,7 @@ class Manoeuvre:
         self.U = np.zeros((self.base.m, self.base.n))
 
     def _advance(self, t: float) -> None:
-        """Propagate the state from ``self.t`` to ``t`` with the held controls; enter the hold at ``t_final``."""
+        """Propagate from ``self.t`` to ``t`` with the held controls; enter the hold at ``t_final``."""
         if self._hold is not None:
             self.t = t
             return
