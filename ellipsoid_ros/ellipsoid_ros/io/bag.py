@@ -27,7 +27,7 @@ import yaml
 from mcap import __version__ as mcap_version
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, IndexType, Writer
 
 from ..core.errors import RecordingError
@@ -42,6 +42,7 @@ __all__ = [
     "RecordedMessage",
     "TopicInfo",
     "bag_file_name",
+    "custom_data_from_metadata",
     "metadata_yaml_text",
     "parse_qos_profiles",
     "qos_profiles_yaml",
@@ -495,6 +496,21 @@ def resolve_mcap(path: str | os.PathLike[str]) -> tuple[Path, Path | None]:
     return candidates[0], p
 
 
+def custom_data_from_metadata(records: Iterable[Metadata]) -> dict[str, str]:
+    """``custom_data`` of the last ``rosbag2`` metadata record (rosbag2 writes one at open and at close)."""
+    found: dict[str, str] = {}
+    for record in records:
+        if record.name != "rosbag2":
+            continue
+        try:
+            body = yaml.safe_load(record.metadata.get("serialized_metadata", "")) or {}
+        except yaml.YAMLError:
+            continue
+        data = body.get("custom_data") if isinstance(body, dict) else None
+        found = {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
+    return found
+
+
 def _recorded(channel: Channel, message: Message) -> RecordedMessage:
     return RecordedMessage(channel.topic, message.log_time, message.publish_time, bytes(message.data))
 
@@ -599,6 +615,13 @@ class BagReader:
     @property
     def duration_ns(self) -> int:
         return self._summary.end_ns - self._summary.start_ns if self._summary.message_count else 0
+
+    def custom_data(self) -> dict[str, str]:
+        """The ``custom_data`` map stored in the file's ``rosbag2`` metadata record."""
+        try:
+            return custom_data_from_metadata(self._reader.iter_metadata())
+        except (McapError, EOFError, ValueError):
+            return {}
 
     def definition(self, type_name: str) -> tuple[str, str]:
         """``(encoding, text)`` of the schema recorded for ``type_name``."""
