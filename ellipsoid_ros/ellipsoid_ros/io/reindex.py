@@ -128,14 +128,10 @@ def _recover(mcap_path: Path, folder: Path) -> None:
                     names[channel_id] = name = channel.topic
                 return name
 
-            for message in [first] if first is not None else []:
-                writer.write(
-                    topic_of(message.channel_id), message.data, message.log_time, message.publish_time
-                )
-            for message in messages:
-                writer.write(
-                    topic_of(message.channel_id), message.data, message.log_time, message.publish_time
-                )
+            head = [first] if first is not None else []
+            for message in itertools.chain(head, messages):
+                topic = topic_of(message.channel_id)
+                writer.write(topic, message.data, message.log_time, message.publish_time)
             for channel_id in sorted(scan.channels):  # topics that got no message before the cut
                 topic_of(channel_id)
             for record in scan.metadata:
