@@ -128,8 +128,8 @@ def _recover(mcap_path: Path, folder: Path) -> None:
                     names[channel_id] = name = channel.topic
                 return name
 
-            head = [first] if first is not None else []
-            for message in itertools.chain(head, messages):
+            leading = [first] if first is not None else []
+            for message in itertools.chain(leading, messages):
                 topic = topic_of(message.channel_id)
                 writer.write(topic, message.data, message.log_time, message.publish_time)
             for channel_id in sorted(scan.channels):  # topics that got no message before the cut
