@@ -7,6 +7,7 @@ against an independent ODE integration.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -279,3 +280,18 @@ def test_helpers() -> None:
     assert not same_obstacles(a, {("a", 2): obstacle(0.0, 0.0)}, 1.0)
     with pytest.raises(ValueError, match="horizon"):
         Manoeuvre(make_scenario(), ManoeuvreOptions(horizon=0.0, step=0.1))
+
+
+def test_a_parameter_change_replans_at_once_from_the_current_state() -> None:
+    m = Manoeuvre(make_scenario(), OPTIONS)
+    first = m.next_request(0.0)
+    assert first is not None
+    m.accept(first, fake_result(first))
+    m.tick(0.0)
+    m.tick(0.5)
+    heavier = m.base.replace(weights=dataclasses.replace(m.base.weights, alpha=5.0))
+    m.set_problem(heavier)
+    request = m.next_request(0.5)
+    assert request is not None and request.reasons == ("parameters",)
+    assert request.scenario.weights.alpha == 5.0 and request.t_final == 2.0
+    np.testing.assert_allclose(request.scenario.q0, m.q)

@@ -245,6 +245,13 @@ class Manoeuvre:
             self._pending.discard("obstacles")
         return changed
 
+    def set_problem(self, base: Scenario) -> None:
+        """New dynamics, weights, constraints or method (a parameter change): replan at once."""
+        self.base = base
+        self._discretized.clear()
+        if self.target is not None and self._hold is None:
+            self._pending.add("parameters")
+
     @property
     def pending(self) -> frozenset[str]:
         """Reasons for a replan that has not been requested yet."""
@@ -260,7 +267,7 @@ class Manoeuvre:
             return None
         if self.t_final is None or self.t_final - t < self.options.min_remaining:
             return None
-        if "target" in self._pending:
+        if "target" in self._pending or "parameters" in self._pending:
             return 0.0
         return max(0.0, self._last_obstacle_request_t + self.options.replan_period - t)
 

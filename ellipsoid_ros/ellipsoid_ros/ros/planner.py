@@ -1,0 +1,697 @@
+"""The ``planner`` executable: node ``ellipsoid_planner`` (ARCHITECTURE "Nodes").
+
+An adapter around :class:`~ellipsoid_ros.core.manoeuvre.Manoeuvre`: it keeps the
+obstacle set (``obstacles``) and the target (``target``), solves Problem 1 in a
+worker thread when they change, and publishes ``container/setpoint`` at
+``publish_rate`` from the feedback law at the current time and state, with
+``container/plan``, ``container/markers`` and ``diagnostics``.
+
+Threads: the executor runs the timers and subscriptions; one plain worker thread
+runs the solver, so a replan never holds up the setpoint timer for longer than a
+lock around small state updates. The plan in force is swapped under that lock.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.ellipsoid import configuration_from_shape
+from ..core.errors import EllipsoidError, NoSolutionError, ParameterError, ScenarioError
+from ..core.manoeuvre import Command, Manoeuvre, ManoeuvreOptions, Phase, PlanRequest
+from ..core.scenario import METHODS, Constraints, Obstacle, Scenario, Target, Weights, load_scenario
+from ..core.solve import solve
+from . import conversions as conv
+from .node_support import RefusalLog, latched_qos, qos_for, resolve_path, run_node
+
+NODE_NAME = "ellipsoid_planner"
+
+#: Parameters that only take effect at start-up.
+READ_ONLY = ("scenario", "frame_id", "use_feedback")
+
+_WEIGHT_KEYS = ("alpha", "beta", "gamma_obstacle", "gamma_shape", "lambda_center", "lambda_shape")
+_CONSTRAINT_KEYS = ("mu", "nu", "r_min", "r_max", "delta")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The planner's parameters, validated (see ``config/planner.yaml``)."""
+
+    scenario_path: str
+    base: Scenario
+    frame_id: str
+    method: str
+    integrator: str
+    horizon: float
+    step: float
+    publish_rate: float
+    markers_rate: float
+    diagnostics_rate: float
+    replan_period: float
+    geometry_tolerance: float
+    use_feedback: bool
+    feedback_timeout: float
+    setpoint_lookahead: float
+    layout: tuple[float, ...]
+    tube_markers: int
+    target_tolerance_center: float
+    target_tolerance_configuration: float
+
+
+def _number(
+    values: Mapping[str, Any],
+    name: str,
+    *,
+    minimum: float | None = None,
+    strict: bool = False,
+    allow_inf: bool = False,
+) -> float:
+    value = values[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"parameter '{name}': expected a number, got {value!r}")
+    number = float(value)
+    if math.isnan(number) or (math.isinf(number) and not (allow_inf and number > 0)):
+        raise ParameterError(f"parameter '{name}': expected a finite number, got {number}")
+    if minimum is not None and (number <= minimum if strict else number < minimum):
+        raise ParameterError(
+            f"parameter '{name}': expected a number {'>' if strict else '>='} {minimum:g}, got {number:g}"
+        )
+    return number
+
+
+def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) -> PlannerConfig:
+    """Validate the parameter values; ``scenario`` is the loaded file (else it is loaded).
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter.
+    """
+    path = values["scenario"]
+    if not isinstance(path, str) or not path:
+        raise ParameterError("parameter 'scenario': expected the path of a scenario file, got an empty value")
+    if scenario is None:
+        try:
+            scenario = load_scenario(resolve_path(path))
+        except ScenarioError as exc:
+            raise ParameterError(f"parameter 'scenario': {exc}") from None
+    method = values["method"]
+    if method not in METHODS:
+        raise ParameterError(f"parameter 'method': expected one of {', '.join(METHODS)}, got {method!r}")
+    if method == "constrained" and importlib.util.find_spec("ellipsoid_ros.core.ilqr") is None:
+        raise ParameterError(
+            "parameter 'method': 'constrained' is not available in this build (core/ilqr.py is missing)"
+        )
+    integrator = values["integrator"]
+    if integrator not in ("euler", "zoh", "rk4"):
+        raise ParameterError(f"parameter 'integrator': expected one of euler, zoh, rk4, got {integrator!r}")
+    frame_id = values["frame_id"]
+    if not isinstance(frame_id, str) or not frame_id:
+        raise ParameterError(f"parameter 'frame_id': expected a non-empty string, got {frame_id!r}")
+    weights = Weights(
+        alpha=_number(values, "weights.alpha", minimum=0.0, strict=True),
+        beta=_number(values, "weights.beta", minimum=0.0, strict=True),
+        gamma_obstacle=_number(values, "weights.gamma_obstacle", minimum=0.0),
+        gamma_shape=_number(values, "weights.gamma_shape", minimum=0.0),
+        lambda_center=_number(values, "weights.lambda_center", minimum=0.0, strict=True),
+        lambda_shape=_number(values, "weights.lambda_shape", minimum=0.0, strict=True),
+    )
+    constraints = Constraints(
+        mu=_number(values, "constraints.mu", minimum=0.0, strict=True, allow_inf=True),
+        nu=_number(values, "constraints.nu", minimum=0.0, strict=True, allow_inf=True),
+        r_min=_number(values, "constraints.r_min", minimum=0.0),
+        r_max=_number(values, "constraints.r_max", minimum=0.0, strict=True, allow_inf=True),
+        delta=_number(values, "constraints.delta", minimum=0.0),
+    )
+    if constraints.r_min > constraints.r_max:
+        raise ParameterError(
+            "parameter 'constraints.r_min': greater than constraints.r_max "
+            f"({constraints.r_min:g} > {constraints.r_max:g})"
+        )
+    use_feedback = values["use_feedback"]
+    if not isinstance(use_feedback, bool):
+        raise ParameterError(f"parameter 'use_feedback': expected true or false, got {use_feedback!r}")
+    layout_value = values["layout"]
+    if layout_value is None:  # `layout: []` has no ROS type and arrives unset
+        layout_value = []
+    try:
+        layout = tuple(float(v) for v in layout_value)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"parameter 'layout': expected a list of numbers, got {layout_value!r}"
+        ) from None
+    n = scenario.n
+    if not all(math.isfinite(v) for v in layout) or len(layout) % n:
+        raise ParameterError(
+            f"parameter 'layout': expected finite numbers, {n} per member (body coordinates)"
+        )
+    if use_feedback and len(layout) < n * (n + 1):
+        raise ParameterError(
+            f"parameter 'layout': use_feedback needs the members' body coordinates, at least {n + 1} members "
+            f"({n} numbers each), got {len(layout)} numbers"
+        )
+    tube = values["tube_markers"]
+    if isinstance(tube, bool) or not isinstance(tube, int) or tube < 0:
+        raise ParameterError(f"parameter 'tube_markers': expected an integer >= 0, got {tube!r}")
+    try:
+        base = scenario.replace(
+            weights=weights, constraints=constraints, method=method, integrator=integrator, frame_id=frame_id
+        )
+    except ScenarioError as exc:
+        raise ParameterError(str(exc)) from None
+    return PlannerConfig(
+        scenario_path=path,
+        base=base,
+        frame_id=frame_id,
+        method=method,
+        integrator=integrator,
+        horizon=_number(values, "horizon", minimum=0.0, strict=True),
+        step=_number(values, "step", minimum=0.0, strict=True),
+        publish_rate=_number(values, "publish_rate", minimum=0.0, strict=True),
+        markers_rate=_number(values, "markers_rate", minimum=0.0, strict=True),
+        diagnostics_rate=_number(values, "diagnostics_rate", minimum=0.0, strict=True),
+        replan_period=_number(values, "replan_period", minimum=0.0),
+        geometry_tolerance=_number(values, "geometry_tolerance", minimum=0.0),
+        use_feedback=use_feedback,
+        feedback_timeout=_number(values, "feedback_timeout", minimum=0.0, strict=True),
+        setpoint_lookahead=_number(values, "setpoint_lookahead", minimum=0.0),
+        layout=layout,
+        tube_markers=tube,
+        target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
+        target_tolerance_configuration=_number(
+            values, "target_tolerance.configuration", minimum=0.0, strict=True
+        ),
+    )
+
+
+def default_values(scenario: Scenario) -> dict[str, Any]:
+    """Parameter defaults: the scenario file's fields, and the node's own settings."""
+    target = scenario.target
+    values: dict[str, Any] = {
+        "frame_id": scenario.frame_id,
+        "method": scenario.method,
+        "integrator": scenario.integrator,
+        "horizon": scenario.t1 - scenario.t0,
+        "step": scenario.h,
+        "publish_rate": 50.0,
+        "markers_rate": 10.0,
+        "diagnostics_rate": 2.0,
+        "replan_period": 0.5,
+        "geometry_tolerance": 1e-4,
+        "use_feedback": False,
+        "feedback_timeout": 0.5,
+        "setpoint_lookahead": 0.0,
+        "layout": [],
+        "tube_markers": 12,
+        "target_tolerance.center": target.tolerance_center if target else 0.05,
+        "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
+    }
+    for key in _WEIGHT_KEYS:
+        values[f"weights.{key}"] = float(getattr(scenario.weights, key))
+    for key in _CONSTRAINT_KEYS:
+        values[f"constraints.{key}"] = float(getattr(scenario.constraints, key))
+    return values
+
+
+class PlannerNode(Node):
+    """Node ``ellipsoid_planner``: see the module docstring and ``config/planner.yaml``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        dynamic = ParameterDescriptor(dynamic_typing=True)
+        scenario_value = self.declare_parameter("scenario", "config/scenarios/paper_obstacle.yaml", dynamic)
+        path = scenario_value.value
+        if not isinstance(path, str) or not path:
+            raise ParameterError(f"parameter 'scenario': expected the path of a scenario file, got {path!r}")
+        try:
+            scenario = load_scenario(resolve_path(path))
+        except ScenarioError as exc:
+            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        self._scenario_file = scenario
+        for name, default in default_values(scenario).items():
+            self.declare_parameter(name, default, dynamic)
+        self.config = build_config(self._values(), scenario)
+        n = scenario.n
+        conv.check_dimension(n)
+
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._stop = False
+        self._refusals = RefusalLog(self.get_logger())
+        self._raw_obstacles: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._obstacle_change_at: float | None = None  # monotonic time of the message that changed the set
+        self._request_started: dict[int, float] = {}
+        self._solve_times: dict[int, float] = {}
+        self._last_solve: dict[str, Any] = {}
+        self._measured: tuple[np.ndarray, np.ndarray] | None = None
+        self._measured_at = -math.inf
+        self._last_command: Command | None = None
+        self._published_plan_id = -1
+        self._plan_started_stamp = float("nan")
+        self._last_latency = float("nan")
+        self._last_phase: Phase | None = None
+        self._mono_start = time.monotonic()
+        self.manoeuvre = Manoeuvre(self.config.base, self._options(self.config))
+
+        self._pub_setpoint = self.create_publisher(
+            PoseWithCovarianceStamped, "container/setpoint", qos_for("container/setpoint")
+        )
+        self._pub_plan = self.create_publisher(PathMsg, "container/plan", qos_for("container/plan"))
+        self._pub_markers = self.create_publisher(
+            MarkerArray, "container/markers", qos_for("container/markers")
+        )
+        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", qos_for("diagnostics"))
+        # Depth 10 on the latched inputs: incremental updates (ADD, DELETE) sent in a burst all count.
+        self.create_subscription(MarkerArray, "obstacles", self._on_obstacles, latched_qos(10))
+        self.create_subscription(PoseWithCovarianceStamped, "target", self._on_target, latched_qos(10))
+        self.create_subscription(PoseArray, "formation/poses", self._on_poses, qos_for("formation/poses"))
+        self._timer = self.create_timer(1.0 / self.config.publish_rate, self._on_tick)
+        self._markers_timer = self.create_timer(1.0 / self.config.markers_rate, self._publish_markers)
+        self._diag_timer = self.create_timer(1.0 / self.config.diagnostics_rate, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._worker = threading.Thread(target=self._work, name="planner-solver", daemon=True)
+        self._worker.start()
+        target = (
+            "none (waiting on 'target')" if scenario.target is None else str(scenario.target.center.tolist())
+        )
+        self.get_logger().info(
+            f"planning with method '{self.config.method}' from {path}: target {target}, "
+            f"horizon {self.config.horizon:g} s, setpoints at {self.config.publish_rate:g} Hz"
+        )
+
+    # ------------------------------------------------------------------ parameters
+
+    def _values(self, overrides: Sequence[Parameter] = ()) -> dict[str, Any]:
+        names = ["scenario", *default_values(self._scenario_file)]
+        values = {name: self.get_parameter(name).value for name in names}
+        for parameter in overrides:
+            values[parameter.name] = parameter.value
+        return values
+
+    @staticmethod
+    def _options(config: PlannerConfig) -> ManoeuvreOptions:
+        return ManoeuvreOptions(
+            horizon=config.horizon,
+            step=config.step,
+            replan_period=config.replan_period,
+            geometry_tolerance=config.geometry_tolerance,
+        )
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name in READ_ONLY and parameter.value != self.get_parameter(parameter.name).value:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"parameter '{parameter.name}': read-only while running (restart the node)",
+                )
+        try:
+            config = build_config(self._values(parameters), self._scenario_file)
+        except ParameterError as exc:
+            self.get_logger().warning(f"refused parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        old = self.config
+        with self._lock:
+            self.config = config
+            self.manoeuvre.options = self._options(config)
+            problem_changed = config.base != old.base
+            if problem_changed:
+                self.manoeuvre.set_problem(config.base)
+                self._rebuild_obstacles()
+            self._wake.notify()
+        if config.publish_rate != old.publish_rate:
+            self._timer.timer_period_ns = int(1e9 / config.publish_rate)
+            self._timer.reset()
+        if config.markers_rate != old.markers_rate:
+            self._markers_timer.timer_period_ns = int(1e9 / config.markers_rate)
+            self._markers_timer.reset()
+        if config.diagnostics_rate != old.diagnostics_rate:
+            self._diag_timer.timer_period_ns = int(1e9 / config.diagnostics_rate)
+            self._diag_timer.reset()
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ inputs
+
+    def _now(self) -> float:
+        """Manoeuvre time: the scenario's ``t0`` at node start, then wall-clock seconds (monotonic)."""
+        return self._scenario_file.t0 + (time.monotonic() - self._mono_start)
+
+    def _rebuild_obstacles(self) -> None:
+        """Obstacles for the core from the raw geometry (called under the lock)."""
+        gamma = self.config.base.weights.gamma_obstacle
+        obstacles = {
+            key: Obstacle(
+                center=center,
+                configuration=Q,
+                velocity=np.zeros_like(center),
+                gamma=gamma,
+                name=f"{key[0]}/{key[1]}",
+            )
+            for key, (center, Q) in self._raw_obstacles.items()
+        }
+        if self.manoeuvre.set_obstacles(obstacles):
+            self._obstacle_change_at = time.monotonic()
+
+    def _on_obstacles(self, msg: MarkerArray) -> None:
+        try:
+            updates, refusals = conv.obstacle_updates(msg, self._scenario_file.n, self.config.frame_id)
+        except EllipsoidError as exc:
+            self._refusals.refuse("obstacles", str(exc))
+            return
+        if refusals:
+            # All or nothing: a set with one bad marker keeps the last good set.
+            self._refusals.refuse(
+                refusals[0].kind, f"{refusals[0].reason} (array of {len(msg.markers)} refused)"
+            )
+            return
+        with self._lock:
+            self._raw_obstacles = conv.apply_obstacle_updates(self._raw_obstacles, updates)
+            self._rebuild_obstacles()
+            self._wake.notify()
+
+    def _on_target(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            center, X = conv.ellipsoid_from_pose_covariance(
+                msg, self._scenario_file.n, self.config.frame_id, what="target"
+            )
+        except EllipsoidError as exc:
+            self._refusals.refuse("target", str(exc))
+            return
+        target = Target(
+            center=center,
+            configuration=configuration_from_shape(X),
+            shape=X,
+            tolerance_center=self.config.target_tolerance_center,
+            tolerance_configuration=self.config.target_tolerance_configuration,
+        )
+        with self._lock:
+            if self.manoeuvre.set_target(target, self._now()):
+                self.get_logger().info(
+                    f"new target {center.tolist()}: planning over {self.config.horizon:g} s"
+                )
+            self._wake.notify()
+
+    def _on_poses(self, msg: PoseArray) -> None:
+        if not self.config.use_feedback:
+            return
+        try:
+            points = conv.points_from_pose_array(
+                msg, self._scenario_file.n, self.config.frame_id, "formation/poses"
+            )
+            estimate = self._estimate(points)
+        except (EllipsoidError, ValueError) as exc:
+            self._refusals.refuse("poses", str(exc))
+            return
+        with self._lock:
+            self._measured = estimate
+            self._measured_at = time.monotonic()
+
+    def _estimate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, X)`` by least squares from member positions (MATH §7)."""
+        n = self._scenario_file.n
+        layout = np.asarray(self.config.layout, dtype=np.float64).reshape(-1, n)
+        if points.shape[0] != layout.shape[0]:
+            raise EllipsoidError(
+                f"formation/poses: {points.shape[0]} poses for a layout of {layout.shape[0]} members"
+            )
+        from ..core.formation import estimate_container
+
+        q, X = estimate_container(points, layout)
+        if not np.linalg.det(X) > 0:
+            raise EllipsoidError("formation/poses: the estimated shape factor is singular or reflected")
+        return np.asarray(q, dtype=np.float64), np.asarray(X, dtype=np.float64)
+
+    # ------------------------------------------------------------------ the solver thread
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                request: PlanRequest | None = None
+                while not self._stop:
+                    t = self._now()
+                    request = self.manoeuvre.next_request(t)
+                    if request is not None:
+                        break
+                    wait = self.manoeuvre.seconds_until_request(t)
+                    self._wake.wait(timeout=0.5 if wait is None else min(max(wait, 1e-3), 0.5))
+                if self._stop or request is None:
+                    return
+                method, integrator = self.config.method, self.config.integrator
+                warm = self.manoeuvre.plan.result if self.manoeuvre.plan is not None else None
+                change_at = self._obstacle_change_at if "obstacles" in request.reasons else None
+            started = time.perf_counter()
+            try:
+                result = solve(request.scenario, method=method, integrator=integrator, warm_start=warm)
+                error = None
+            except NoSolutionError as exc:
+                result, error = None, f"no solution: {exc}"
+            except ModuleNotFoundError as exc:
+                result, error = None, f"method '{method}' is not available ({exc})"
+            except Exception as exc:  # a solver bug must not kill the node; it is reported instead
+                result, error = None, f"solver error: {type(exc).__name__}: {exc}"
+            elapsed = time.perf_counter() - started
+            with self._lock:
+                self._last_solve = {
+                    "id": request.id,
+                    "reasons": "+".join(request.reasons),
+                    "solve_time_s": elapsed,
+                    "ok": result is not None,
+                }
+                if result is None:
+                    self.manoeuvre.fail(request, error or "unknown")
+                    self.get_logger().warning(
+                        f"replan {request.id} failed, keeping the last good plan: {error}"
+                    )
+                else:
+                    accepted = self.manoeuvre.accept(request, result)
+                    if accepted:
+                        self._request_started[request.id] = change_at if change_at is not None else math.nan
+                        self._solve_times[request.id] = elapsed
+                        self._last_solve["min_clearance"] = result.certificate.min_clearance
+                        self._last_solve["certified"] = result.certificate.certified
+
+    # ------------------------------------------------------------------ outputs
+
+    def _on_tick(self) -> None:
+        t = self._now()
+        config = self.config
+        with self._lock:
+            measured = None
+            if config.use_feedback and self._measured is not None:
+                if time.monotonic() - self._measured_at <= config.feedback_timeout:
+                    measured = self._measured
+            lookahead = config.setpoint_lookahead
+            if config.use_feedback:
+                lookahead = max(lookahead, 1.0 / config.publish_rate)
+            try:
+                command = self.manoeuvre.tick(t, measured, lookahead)
+            except Exception as exc:  # a policy that cannot evaluate must not stop the setpoints
+                self._refusals.refuse("policy", f"feedback law failed: {type(exc).__name__}: {exc}")
+                command = self._last_command
+                if command is None:
+                    return
+            self._last_command = command
+            self._wake.notify()
+        stamp = self.get_clock().now()
+        try:
+            msg = conv.pose_covariance_from_container(
+                command.setpoint_q, command.setpoint_X, config.frame_id, stamp
+            )
+        except EllipsoidError as exc:
+            self._refusals.refuse("setpoint", f"setpoint not publishable: {exc}")
+            return
+        self._pub_setpoint.publish(msg)
+        if command.plan_id != self._published_plan_id:
+            self._on_new_plan(command, stamp)
+        if command.phase != self._last_phase:
+            self._last_phase = command.phase
+            self.get_logger().info(f"phase: {command.phase.value}")
+            self._publish_diagnostics()
+
+    def _on_new_plan(self, command: Command, stamp: Any) -> None:
+        """The first setpoint of a new plan went out: record the latency, publish the plan."""
+        self._published_plan_id = command.plan_id
+        self._plan_started_stamp = conv.seconds_from_stamp(stamp.to_msg())
+        change_at = self._request_started.pop(command.plan_id, math.nan)
+        self._last_latency = time.monotonic() - change_at if math.isfinite(change_at) else math.nan
+        with self._lock:
+            plan = self.manoeuvre.plan
+        if plan is not None:
+            tr = plan.result.trajectory
+            self._pub_plan.publish(
+                conv.path_from_trajectory(
+                    tr.t, tr.q, self.config.frame_id, conv.stamp_from_seconds(self._plan_started_stamp), tr.X
+                )
+            )
+        if math.isfinite(self._last_latency):
+            self.get_logger().info(
+                f"plan {command.plan_id} in force {self._last_latency * 1e3:.1f} ms after the obstacle change"
+            )
+        self._publish_markers()
+        self._publish_diagnostics()
+
+    def _publish_markers(self) -> None:
+        config = self.config
+        stamp = self.get_clock().now()
+        with self._lock:
+            command = self._last_command
+            plan = self.manoeuvre.plan
+            target = self.manoeuvre.target
+            obstacles = dict(self._raw_obstacles)
+        markers: list[Marker] = [conv.delete_all_marker(config.frame_id, stamp)]
+        try:
+            if command is not None:
+                markers.append(
+                    conv.marker_from_ellipsoid(
+                        command.q,
+                        configuration_from_shape(command.X),
+                        ns="container",
+                        id=0,
+                        frame_id=config.frame_id,
+                        stamp=stamp,
+                        color=(0.12, 0.47, 0.71),
+                        alpha=0.7,
+                    )
+                )
+            if target is not None:
+                markers.append(
+                    conv.marker_from_ellipsoid(
+                        target.center,
+                        target.configuration,
+                        ns="target",
+                        id=0,
+                        frame_id=config.frame_id,
+                        stamp=stamp,
+                        color=(0.17, 0.63, 0.17),
+                        alpha=0.4,
+                    )
+                )
+            for i, (center, Q) in enumerate(obstacles.values()):
+                markers.append(
+                    conv.marker_from_ellipsoid(
+                        center,
+                        Q,
+                        ns="obstacles",
+                        id=i,
+                        frame_id=config.frame_id,
+                        stamp=stamp,
+                        color=(0.84, 0.15, 0.16),
+                        alpha=0.6,
+                    )
+                )
+            if plan is not None and config.tube_markers > 0:
+                tr = plan.result.trajectory
+                rows = np.unique(np.linspace(0, len(tr.t) - 1, config.tube_markers).round().astype(int))
+                Q_all = tr.Q
+                for i, k in enumerate(rows):
+                    markers.append(
+                        conv.marker_from_ellipsoid(
+                            tr.q[k],
+                            Q_all[k],
+                            ns="plan",
+                            id=i,
+                            frame_id=config.frame_id,
+                            stamp=stamp,
+                            color=(0.12, 0.47, 0.71),
+                            alpha=0.15,
+                        )
+                    )
+                line = Marker()
+                line.header = markers[0].header
+                line.ns, line.id, line.type, line.action = "plan_center", 0, Marker.LINE_STRIP, Marker.ADD
+                line.pose.orientation.w = 1.0
+                line.scale.x = 0.02
+                line.color.r, line.color.g, line.color.b, line.color.a = 0.12, 0.47, 0.71, 1.0
+                line.points = [conv.pose_stamped_from_point(p, config.frame_id).pose.position for p in tr.q]
+                markers.append(line)
+        except EllipsoidError as exc:
+            self._refusals.refuse("markers", f"markers not publishable: {exc}")
+            return
+        self._pub_markers.publish(MarkerArray(markers=markers))
+
+    def diagnostics_values(self) -> dict[str, Any]:
+        """The key/values of the planner's diagnostics status (README lists them)."""
+        with self._lock:
+            m = self.manoeuvre
+            plan = m.plan
+            command = self._last_command
+            values: dict[str, Any] = {
+                "phase": m.phase.value,
+                "method": self.config.method,
+                "integrator": self.config.integrator,
+                "t": command.t if command is not None else m.t,
+                "t_final": m.t_final if m.t_final is not None else float("nan"),
+                "plan_id": plan.request.id if plan is not None else -1,
+                "plan_reason": "+".join(plan.request.reasons) if plan is not None else "",
+                "plan_started_stamp": self._plan_started_stamp,
+                "solve_time_s": self._solve_times.get(plan.request.id, math.nan) if plan else math.nan,
+                "replan_latency_s": self._last_latency,
+                "min_clearance": plan.result.certificate.min_clearance if plan is not None else math.nan,
+                "certified": bool(plan.result.certificate.certified) if plan is not None else False,
+                "plan_reaches_target": bool(plan.result.certificate.reached_target) if plan else False,
+                "reached_target": m.reached_target if m.reached_target is not None else "",
+                "obstacles": len(m.obstacles),
+                "replans": m.stats.replans_accepted,
+                "replans_failed": m.stats.replans_failed,
+                "replans_discarded": m.stats.replans_discarded,
+                "last_failure": m.stats.last_failure,
+                "last_solve_ok": self._last_solve.get("ok", ""),
+                "last_solve_time_s": self._last_solve.get("solve_time_s", math.nan),
+                "use_feedback": self.config.use_feedback,
+                "feedback_fresh": self._measured is not None
+                and time.monotonic() - self._measured_at <= self.config.feedback_timeout,
+                "refused_total": self._refusals.total,
+                "last_refusal": self._refusals.last_reason,
+            }
+            if command is not None:
+                values["center"] = " ".join(f"{v:.6g}" for v in command.q)
+            for kind in ("frame", "geometry", "action", "obstacles", "target", "poses", "policy"):
+                values[f"refused_{kind}"] = self._refusals.counts.get(kind, 0)
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostics_values()
+        m = self.manoeuvre
+        if m.phase is Phase.PLANNING and m.stats.replans_failed:
+            level, message = "ERROR", f"no plan: {m.stats.last_failure}"
+        elif self._last_solve.get("ok") is False:
+            level, message = "WARN", f"last replan failed, keeping the last good plan: {m.stats.last_failure}"
+        elif m.plan is not None and not m.plan.result.certificate.certified:
+            level, message = "WARN", f"{values['phase']}: plan not certified"
+        else:
+            level, message = "OK", str(values["phase"])
+        status = conv.diagnostic_status(
+            f"{self.get_name()}: planner", level, message, values, hardware_id=self.get_name()
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the solver thread (waits for a solve in progress), then destroy the node."""
+        with self._wake:
+            self._stop = True
+            self._wake.notify_all()
+        self._worker.join(timeout=10.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run ellipsoid_ros planner`` and ``ellipsoid run planner``: the exit code."""
+    return run_node(PlannerNode, args, NODE_NAME)
+
+
+__all__ = ["NODE_NAME", "PlannerConfig", "PlannerNode", "build_config", "default_values", "main"]
