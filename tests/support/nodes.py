@@ -34,8 +34,20 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = REPO_ROOT / ".venv" / "bin"
-ELLIPSOID = VENV_BIN / "ellipsoid"
 CONFIG = REPO_ROOT / "config"
+
+
+def ellipsoid_command() -> list[str]:
+    """The ``ellipsoid`` command as an argv prefix.
+
+    ``.venv/bin/ellipsoid`` if it exists, else where the package's setup.cfg puts
+    scripts (``.venv/lib/ellipsoid_ros/ellipsoid``, as ``ros2 run`` expects), else
+    ``python -m ellipsoid_ros.cli`` (the same ``main``).
+    """
+    for candidate in (VENV_BIN / "ellipsoid", REPO_ROOT / ".venv" / "lib" / "ellipsoid_ros" / "ellipsoid"):
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return [str(candidate)]
+    return [str(VENV_BIN / "python"), "-m", "ellipsoid_ros.cli"]
 
 
 def format_parameter(value: Any) -> str:
@@ -79,7 +91,7 @@ class NodeProcess:
     ) -> None:
         self.executable = executable
         self.log_path = Path(log_path)
-        args = [str(ELLIPSOID), "run", executable, "--ros-args"]
+        args = [*ellipsoid_command(), "run", executable, "--ros-args"]
         if params_file is not None:
             args += ["--params-file", str(params_file)]
         for name, value in (parameters or {}).items():
