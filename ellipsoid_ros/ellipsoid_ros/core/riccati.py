@@ -1,0 +1,870 @@
+"""The paper's method (MATH §4, §5): the Riccati equations (seed 16–18), Theorem 1, the closed loop.
+
+The value function ``V(t, q, X) = qᵀPq + 2pᵀq + k + tr(XᵀSX) + 2tr(RᵀX) + m`` (seed 16)
+separates into a centre part ``(P, p, k)`` and a shape part ``(S, R, m)``; both are
+``n × n`` Riccati problems for the same plant ``(A, B)`` with different weights
+(MATH §4). Three schemes compute them on the grid ``t_k = t0 + k h``:
+
+``zoh`` (default, MATH §5b)
+    The exact discrete dynamic programme of the zero-order-hold system: it minimises
+    the sampled cost ``J_h`` exactly, so ``J_h`` along the closed loop equals
+    ``V_0(q0, X0)`` to rounding. Escape (MATH §4) shows as a stage Hessian
+    ``h α I + B_dᵀ P_{k+1} B_d`` that is not positive definite.
+``euler`` (the seed's Algorithm A1, MATH §5a)
+    Explicit Euler in reverse time for the Riccati ODEs, then explicit Euler for (1), (2)
+    with Theorem 1's controls. Warns (:class:`~.errors.CoarseStepWarning`) when the step
+    is too coarse for the weights.
+``rk4`` (MATH §5c)
+    Classical Runge–Kutta in reverse time for the Riccati ODEs; the closed loop holds
+    Theorem 1's controls over each step and steps the state exactly (ZOH), which is the
+    sampled-data system on which ``J_h`` is measured.
+
+Internally the two parts run as one batch of two: index 0 is the centre (weight ``α``,
+state weight ``−Γ = −Σ_b γ_b``), index 1 the shape (``β``, ``γ_X``); the centre's
+``p`` rides as the first column of an ``n × n`` block, so ``[P | p 0 … 0]`` and
+``[S | R]`` obey the same recursion and one numpy call serves both.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .cost import sampled_cost
+from .dynamics import discretize, vectorized_system
+from .errors import CoarseStepWarning, NoSolutionError
+from .results import CONSTRAINT_KEYS, Certificate, SolveResult, Trajectory
+from .scenario import Scenario
+from .validation import FloatArray
+
+__all__ = [
+    "EULER_STIFFNESS_LIMIT",
+    "PaperPolicy",
+    "RiccatiEscapeError",
+    "RiccatiSolution",
+    "VectorizedRiccati",
+    "closed_loop",
+    "riccati_sweep",
+    "riccati_vectorized",
+    "solve_paper",
+]
+
+#: Explicit Euler warns when ``h · max_k ‖A − w⁻¹ B Bᵀ P_k‖₂`` exceeds this (MATH §5a, "well below 1").
+EULER_STIFFNESS_LIMIT = 0.1
+
+#: A stage Hessian counts as positive definite when ``λmin > _PD_RTOL · max(‖H‖₂, h w)``.
+_PD_RTOL = 1e-12
+
+#: RK4 substeps keep ``h_sub · (2‖A‖_F + 2‖w⁻¹BBᵀ‖_F ‖P‖_F)`` at or below this.
+RK4_SUBSTEP_LIMIT = 0.25
+
+#: More substeps than this in one grid step means the solution is escaping (or absurdly stiff).
+RK4_MAX_SUBSTEPS = 4096
+
+_INTEGRATORS = ("euler", "zoh", "rk4")
+
+
+class RiccatiEscapeError(NoSolutionError):
+    """The Riccati solution escapes (MATH §4): the cost is unbounded below, no minimum exists.
+
+    Attributes
+    ----------
+    time : float
+        The grid time at which the escape is detected (backward from ``t1``).
+    part : str
+        ``"center"`` (the obstacle weights ``γ_b``) or ``"shape"``.
+    weights : dict[str, float]
+        The weights involved, by the scenario's field names.
+    """
+
+    def __init__(self, message: str, *, time: float, part: str, weights: dict[str, float]) -> None:
+        super().__init__(message)
+        self.time = time
+        self.part = part
+        self.weights = weights
+
+
+@dataclass(frozen=True)
+class RiccatiSolution:
+    """The Riccati arrays on the grid and the affine feedback gains of every step.
+
+    Shapes use ``N`` steps. The value at grid point ``i`` is
+    ``V_i(q, X) = qᵀP_i q + 2p_iᵀq + k_i + tr(XᵀS_i X) + 2tr(R_iᵀX) + m_i`` (seed 16):
+    the discrete value function of MATH §5b for ``zoh``, the continuous one sampled on
+    the grid for ``euler`` and ``rk4``. The controls on ``[t_i, t_{i+1})`` are
+    ``u = −K_center[i] q − k_center[i]`` and ``U = −K_shape[i] X − k_shape[i]``; for
+    ``euler``/``rk4`` these are Theorem 1's ``u* = −α⁻¹Bᵀ(P q + p)``,
+    ``U* = −β⁻¹Bᵀ(S X + R)`` at ``t_i``, for ``zoh`` the discrete DP's
+    ``K = H⁻¹B_dᵀP_{i+1}A_d``, ``k = H⁻¹B_dᵀp_{i+1}``.
+
+    Attributes
+    ----------
+    integrator : str
+    t : ndarray, shape (N + 1,)
+    P, S : ndarray, shape (N + 1, n, n)
+    p : ndarray, shape (N + 1, n)
+    R : ndarray, shape (N + 1, n, n)
+    k, m : ndarray, shape (N + 1,)
+    K_center : ndarray, shape (N, m, n)
+    k_center : ndarray, shape (N, m)
+    K_shape, k_shape : ndarray, shape (N, m, n)
+    stiffness : float
+        ``h · max_i max(‖A − α⁻¹BBᵀP_i‖₂, ‖A − β⁻¹BBᵀS_i‖₂)`` for ``euler``/``rk4`` (what the
+        Euler warning tests against :data:`EULER_STIFFNESS_LIMIT`); NaN for ``zoh``.
+    A_d, B_d : ndarray or None
+        The zero-order-hold matrices of one step (``zoh`` and ``rk4``).
+    """
+
+    integrator: str
+    t: FloatArray
+    P: FloatArray
+    p: FloatArray
+    k: FloatArray
+    S: FloatArray
+    R: FloatArray
+    m: FloatArray
+    K_center: FloatArray
+    k_center: FloatArray
+    K_shape: FloatArray
+    k_shape: FloatArray
+    stiffness: float = math.nan
+    A_d: FloatArray | None = None
+    B_d: FloatArray | None = None
+
+    @property
+    def steps(self) -> int:
+        return int(self.K_center.shape[0])
+
+    def value(self, index: int, q: FloatArray, X: FloatArray) -> float:
+        """``V_i(q, X)`` at grid point ``index`` (seed 16)."""
+        i = index
+        return float(
+            q @ self.P[i] @ q
+            + 2.0 * self.p[i] @ q
+            + self.k[i]
+            + np.sum(X * (self.S[i] @ X))
+            + 2.0 * np.sum(self.R[i] * X)
+            + self.m[i]
+        )
+
+    def policy(self) -> PaperPolicy:
+        """The feedback law of these gains (:class:`PaperPolicy`)."""
+        h = float(self.t[1] - self.t[0])
+        return PaperPolicy(
+            t0=float(self.t[0]),
+            h=h,
+            K_center=self.K_center,
+            k_center=self.k_center,
+            K_shape=self.K_shape,
+            k_shape=self.k_shape,
+        )
+
+
+@dataclass(frozen=True)
+class PaperPolicy:
+    """Theorem 1's feedback, zero-order held on the grid (implements :class:`~.results.Policy`).
+
+    On ``[t_i, t_{i+1})`` the gains of step ``i`` apply: ``u = −K_center[i] q − k_center[i]``,
+    ``U = −K_shape[i] X − k_shape[i]``. Before ``t0`` the first gains and from ``t1`` on
+    the last gains (step ``N − 1``) are held.
+    """
+
+    t0: float
+    h: float
+    K_center: FloatArray
+    k_center: FloatArray
+    K_shape: FloatArray
+    k_shape: FloatArray
+
+    def index(self, t: float) -> int:
+        """The step whose gains apply at ``t`` (clamped to ``0 … N − 1``)."""
+        # A relative nudge so that t_i computed as t0 + i h lands on step i, not i − 1.
+        i = math.floor((t - self.t0) / self.h + 1e-9)
+        return min(max(i, 0), int(self.K_center.shape[0]) - 1)
+
+    def control(self, t: float, q: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(u, U)`` with shapes ``(m,)`` and ``(m, n)`` at time ``t`` from state ``(q, X)``."""
+        i = self.index(t)
+        u = -(self.K_center[i] @ q + self.k_center[i])
+        U = -(self.K_shape[i] @ X + self.k_shape[i])
+        return np.asarray(u, dtype=np.float64), np.asarray(U, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class VectorizedRiccati:
+    """The Riccati solution of the full vectorised system ``z = (q, vec X)`` (MATH §2, §4).
+
+    ``V = zᵀ 𝒫 z + 2 𝓅ᵀ z + c``; shapes ``P (N + 1, d, d)``, ``p (N + 1, d)``, ``c (N + 1,)``
+    with ``d = n + n²``. For the collapsed solution ``𝒫 = blkdiag(P, I_n ⊗ S)``,
+    ``𝓅 = (p, vec R)``, ``c = k + m``.
+    """
+
+    integrator: str
+    t: FloatArray
+    P: FloatArray
+    p: FloatArray
+    c: FloatArray
+
+
+# --------------------------------------------------------------------------- problem data
+
+
+@dataclass(frozen=True)
+class _Data:
+    """The scenario in the batched layout (index 0 centre, 1 shape)."""
+
+    n: int
+    m: int
+    N: int
+    h: float
+    t: FloatArray
+    A: FloatArray
+    B: FloatArray
+    w: FloatArray  # (2,) control weights α, β
+    state_weight: FloatArray  # (2,) −Γ, γ_X
+    Z_terminal: FloatArray  # (2, n, 2n): [λ_q I | −λ_q q_T e₁ᵀ], [λ_X I | −λ_X X_T]
+    c_terminal: FloatArray  # (2,)
+    scenario: Scenario = field(repr=False)
+
+    def forcing_polynomial(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        return _forcing_polynomial(self)
+
+    def forcing(self, times: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Linear and constant forcing at ``times``: ``C (T, 2, n, n)``, ``d (T, 2)``.
+
+        ``C[:, 0, :, 0] = Σ_b γ_b q_b(t)``, ``C[:, 1] = −γ_X X_ref``,
+        ``d[:, 0] = −Σ_b γ_b ‖q_b(t)‖²``, ``d[:, 1] = γ_X ‖X_ref‖²`` (seed 17, 18 right-hand sides).
+        """
+        s = self.scenario
+        T = times.shape[0]
+        C = np.zeros((T, 2, self.n, self.n))
+        d = np.zeros((T, 2))
+        for ob in s.obstacles:
+            if ob.gamma == 0.0:
+                continue
+            qb = ob.center_at(times, s.t0)
+            C[:, 0, :, 0] += ob.gamma * qb
+            d[:, 0] -= ob.gamma * np.einsum("ti,ti->t", qb, qb)
+        gx = s.weights.gamma_shape
+        if gx != 0.0:
+            X_ref = s.X_ref
+            C[:, 1] = -gx * X_ref
+            d[:, 1] = gx * float(np.sum(X_ref * X_ref))
+        return C, d
+
+
+def _forcing_polynomial(self: _Data) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``[sI | C(t)] = Cz0 + s Cz1``, ``d(t) = d0 + s d1 + s² d2`` with ``s = t − t0`` (``q_b`` is affine)."""
+    s = self.scenario
+    n = self.n
+    Cz0 = np.zeros((2, n, 2 * n))
+    Cz1 = np.zeros((2, n, 2 * n))
+    Cz0[:, :, :n] = self.state_weight[:, None, None] * np.eye(n)
+    d0, d1, d2 = np.zeros(2), np.zeros(2), np.zeros(2)
+    for ob in s.obstacles:
+        g = ob.gamma
+        Cz0[0, :, n] += g * ob.center
+        Cz1[0, :, n] += g * ob.velocity
+        d0[0] -= g * float(ob.center @ ob.center)
+        d1[0] -= 2.0 * g * float(ob.center @ ob.velocity)
+        d2[0] -= g * float(ob.velocity @ ob.velocity)
+    gx = s.weights.gamma_shape
+    if gx != 0.0:
+        Cz0[1, :, n:] = -gx * s.X_ref
+        d0[1] = gx * float(np.sum(s.X_ref * s.X_ref))
+    return Cz0, Cz1, d0, d1, d2
+
+
+def _data(scenario: Scenario) -> _Data:
+    target = scenario.require_target()
+    n, m, N = scenario.n, scenario.m, scenario.steps
+    w = scenario.weights
+    Gamma = float(np.sum(scenario.obstacle_gammas())) if scenario.obstacles else 0.0
+    I = np.eye(n)
+    Z = np.zeros((2, n, 2 * n))
+    Z[0, :, :n] = w.lambda_center * I
+    Z[0, :, n] = -w.lambda_center * target.center
+    Z[1, :, :n] = w.lambda_shape * I
+    Z[1, :, n:] = -w.lambda_shape * target.shape
+    c = np.array(
+        [
+            w.lambda_center * float(target.center @ target.center),
+            w.lambda_shape * float(np.sum(target.shape * target.shape)),
+        ]
+    )
+    return _Data(
+        n=n,
+        m=m,
+        N=N,
+        h=scenario.h,
+        t=scenario.times,
+        A=scenario.A,
+        B=scenario.B,
+        w=np.array([w.alpha, w.beta]),
+        state_weight=np.array([-Gamma, w.gamma_shape]),
+        Z_terminal=Z,
+        c_terminal=c,
+        scenario=scenario,
+    )
+
+
+@dataclass(frozen=True)
+class _Sweep:
+    """Batched sweep output: ``Z (N+1, 2, n, 2n) = [P|L]``, ``c (N+1, 2)``, gains ``KK (N, 2, m, 2n)``.
+
+    ``F (N, 2, n, n)``, ``e (N, 2, n, n)``: the closed-loop step ``Y_{k+1} = F_k Y_k + e_k``.
+    """
+
+    integrator: str
+    Z: FloatArray
+    c: FloatArray
+    KK: FloatArray
+    F: FloatArray
+    e: FloatArray
+    stiffness: float
+    A_d: FloatArray | None
+    B_d: FloatArray | None
+
+
+# --------------------------------------------------------------------------- escape and messages
+
+
+def _obstacle_weights(scenario: Scenario) -> dict[str, float]:
+    return {f"obstacle '{o.name}' gamma": o.gamma for o in scenario.obstacles if o.gamma != 0.0}
+
+
+def _escape_error(data: _Data, part: int, k: int, how: str) -> RiccatiEscapeError:
+    s = data.scenario
+    t_k = float(data.t[k])
+    before = s.t1 - t_k
+    w = s.weights
+    if part == 0:
+        weights = _obstacle_weights(s)
+        listed = ", ".join(f"{o.name!r} gamma={o.gamma:g}" for o in s.obstacles if o.gamma != 0.0) or "none"
+        gamma_total = -float(data.state_weight[0])
+        message = (
+            f"{s.name}: Riccati escape (MATH §4): the obstacle weights gamma "
+            f"(Γ = Σ gamma_b = {gamma_total:g}: "
+            f"{listed}) make the centre cost unbounded below with alpha={w.alpha:g}, "
+            f"lambda_center={w.lambda_center:g}: {how} at t={t_k:.6g} ({before:.6g} s before t1={s.t1:g}); "
+            "lower weights.gamma_obstacle (or the obstacles' gamma), raise weights.alpha, "
+            "or shorten the horizon"
+        )
+        weights.update({"gamma_total": gamma_total, "alpha": w.alpha, "lambda_center": w.lambda_center})
+        return RiccatiEscapeError(message, time=t_k, part="center", weights=weights)
+    weights = {"beta": w.beta, "gamma_shape": w.gamma_shape, "lambda_shape": w.lambda_shape}
+    message = (
+        f"{s.name}: the shape Riccati equation (MATH §4) lost positive definiteness with beta={w.beta:g}, "
+        f"gamma_shape={w.gamma_shape:g}, lambda_shape={w.lambda_shape:g}: {how} at t={t_k:.6g}"
+    )
+    return RiccatiEscapeError(message, time=t_k, part="shape", weights=weights)
+
+
+def _first_failure(H: FloatArray, scale: FloatArray, finite: FloatArray) -> tuple[int, int] | None:
+    """The first step in backward time (largest ``k``) where a stage Hessian is not positive definite.
+
+    ``H (N, 2, m, m)``, ``scale (2,)`` (the control-weight floor), ``finite (N, 2)``.
+    Returns ``(k, part)`` or ``None``.
+    """
+    Hs = np.where(np.isfinite(H), H, 0.0)
+    Hs = 0.5 * (Hs + np.swapaxes(Hs, -1, -2))
+    eig = np.linalg.eigvalsh(Hs)
+    floor = _PD_RTOL * np.maximum(np.max(np.abs(eig), axis=-1), scale[None, :])
+    bad = (eig[..., 0] <= floor) | np.logical_not(finite)
+    if not np.any(bad):
+        return None
+    ks, parts = np.nonzero(bad)
+    j = int(np.argmax(ks))
+    return int(ks[j]), int(parts[j])
+
+
+# --------------------------------------------------------------------------- the sweeps
+
+
+def _sweep_zoh(data: _Data) -> _Sweep:
+    """The exact discrete DP of MATH §5b (seed 16–18 in discrete time), batched over centre and shape."""
+    n, m, N, h = data.n, data.m, data.N, data.h
+    A_d, B_d = discretize(data.A, data.B, h)
+    A_dT = np.ascontiguousarray(A_d.T)
+    B_dT = np.ascontiguousarray(B_d.T)
+    I = np.eye(n)
+    # G @ Dm = [B_dᵀP A_d | B_dᵀL | B_dᵀP B_d] from G = B_dᵀ[P | L] in one product.
+    Dm = np.zeros((2 * n, 2 * n + m))
+    Dm[:n, :n] = A_d
+    Dm[n:, n : 2 * n] = I
+    Dm[:n, 2 * n :] = B_d
+    Dz = np.zeros((2 * n, 2 * n))  # [P | L] @ Dz = [P A_d | L]
+    Dz[:n, :n] = A_d
+    Dz[n:, n:] = I
+    hW = h * data.w[:, None, None] * np.eye(m)[None, :, :]
+    C, d = data.forcing(data.t[:-1])
+    Cst = np.zeros((N, 2, n, 2 * n))
+    Cst[:, :, :, :n] = h * data.state_weight[None, :, None, None] * I
+    Cst[:, :, :, n:] = h * C
+
+    Z = np.empty((N + 1, 2, n, 2 * n))
+    Z[N] = data.Z_terminal
+    G2 = np.zeros((N, 2, m, 2 * n + m))
+    KK = np.zeros((N, 2, m, 2 * n))
+    G = np.empty((2, m, 2 * n))
+    Y = np.empty((2, n, 2 * n))
+    failed = -1
+    with np.errstate(all="ignore"):
+        for k in range(N - 1, -1, -1):
+            Zn = Z[k + 1]
+            np.matmul(B_dT, Zn, out=G)
+            g2 = G2[k]
+            np.matmul(G, Dm, out=g2)
+            try:
+                KK[k] = np.linalg.solve(g2[:, :, 2 * n :] + hW, g2[:, :, : 2 * n])
+            except np.linalg.LinAlgError:
+                failed = k
+                break
+            np.matmul(Zn, Dz, out=Y)
+            zk = Z[k]
+            np.matmul(A_dT, Y, out=zk)
+            zk -= np.swapaxes(g2[:, :, :n], -1, -2) @ KK[k]
+            zk += Cst[k]
+    H = G2[:, :, :, 2 * n :] + hW
+    finite = np.all(np.isfinite(Z[:N]), axis=(-1, -2)) & np.all(np.isfinite(KK), axis=(-1, -2))
+    if failed >= 0:
+        finite[: failed + 1] = False
+    fail = _first_failure(H, h * data.w, finite)
+    if fail is not None:
+        raise _escape_error(
+            data, fail[1], fail[0], "the stage Hessian h·w·I + B_dᵀ P B_d is not positive definite"
+        )
+    # The recursion is symmetric in exact arithmetic; remove the rounding asymmetry of the stored P, S.
+    P = Z[:, :, :, :n]
+    P[...] = 0.5 * (P + np.swapaxes(P, -1, -2))
+    # Constants k, m (seed 18): c_k = c_{k+1} + h d_k − tr(L_{k+1}ᵀ B_d kff_k), summed backwards.
+    trace = np.einsum("kbij,kbij->kb", G2[:, :, :, n : 2 * n], KK[:, :, :, n:])
+    increments = h * d - trace
+    c = np.empty((N + 1, 2))
+    c[N] = data.c_terminal
+    c[:N] = data.c_terminal[None, :] + np.cumsum(increments[::-1], axis=0)[::-1]
+    F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
+    e = -(B_d[None, None] @ KK[:, :, :, n:])
+    return _Sweep("zoh", Z, c, KK, F, e, math.nan, A_d, B_d)
+
+
+def _rhs(
+    Z: FloatArray, A: FloatArray, AT: FloatArray, Gw: FloatArray, Cz: FloatArray, d: FloatArray, n: int
+) -> tuple[FloatArray, FloatArray]:
+    """Reverse-time right-hand sides ``(−Ż, −ċ)`` of seed 16–18 for the batch ``Z = [P | L]``.
+
+    ``−Ṗ = PA + AᵀP − P G P + s I``, ``−L̇ = (A − G P)ᵀ L + C``, ``−ċ = −tr(Lᵀ G L) + d``
+    with ``G = w⁻¹ B Bᵀ`` per part; ``Cz = [s I | C]``.
+    """
+    P = Z[:, :, :n]
+    GZ = Gw @ Z
+    dZ = AT @ Z - P @ GZ + Cz
+    dZ[:, :, :n] += P @ A
+    dc = d - np.einsum("bij,bij->b", Z[:, :, n:], GZ[:, :, n:])
+    return dZ, dc
+
+
+def _sweep_continuous(data: _Data, integrator: str) -> _Sweep:
+    """Explicit Euler (Algorithm A1) or RK4 in reverse time for the Riccati ODEs (MATH §5a, §5c).
+
+    RK4 splits a grid step into the fewest equal substeps with
+    ``h_sub · (2‖A‖ + 2‖G P‖) ≤ RK4_SUBSTEP_LIMIT`` (norms Frobenius, ``P`` at the step's
+    start), so the stiff start that a large ``λ`` causes is resolved; on non-stiff problems
+    that is one substep and the scheme is plain RK4 on the grid. Euler never substeps: it
+    is the seed's scheme, and it warns instead.
+    """
+    n, N, h = data.n, data.N, data.h
+    A, B = data.A, data.B
+    AT = np.ascontiguousarray(A.T)
+    BBT = B @ B.T
+    Gw = BBT[None, :, :] / data.w[:, None, None]
+    G_norm = np.linalg.norm(Gw, axis=(-2, -1))
+    A_norm = float(np.linalg.norm(A))
+    I = np.eye(n)
+    t = data.t
+    Cz0, Cz1, d0, d1, d2 = data.forcing_polynomial()
+    t0 = data.scenario.t0
+
+    def cz(tk: float) -> FloatArray:
+        return Cz0 + (tk - t0) * Cz1
+
+    def dd(tk: float) -> FloatArray:
+        s = tk - t0
+        return d0 + s * (d1 + s * d2)
+
+    Z = np.empty((N + 1, 2, n, 2 * n))
+    c = np.empty((N + 1, 2))
+    Z[N] = data.Z_terminal
+    c[N] = data.c_terminal
+    broke = -1
+    with np.errstate(all="ignore"):
+        for k in range(N - 1, -1, -1):
+            z, cc = Z[k + 1], c[k + 1]
+            t_hi = float(t[k + 1])
+            if integrator == "euler":
+                # Seed Algorithm A1: the right-hand side at the known point t_{k+1}.
+                dz, dc = _rhs(z, A, AT, Gw, cz(t_hi), dd(t_hi), n)
+                Z[k] = z + h * dz
+                c[k] = cc + h * dc
+                continue
+            rate = 2.0 * A_norm + 2.0 * float(np.max(G_norm * np.linalg.norm(z[:, :, :n], axis=(-2, -1))))
+            if not math.isfinite(rate):
+                broke = k
+                break
+            substeps = max(1, math.ceil(h * rate / RK4_SUBSTEP_LIMIT))
+            if substeps > RK4_MAX_SUBSTEPS:
+                broke = k
+                break
+            hs = h / substeps
+            for j in range(substeps):
+                ta = t_hi - j * hs
+                tm, tb = ta - 0.5 * hs, ta - hs
+                c_mid, d_mid = cz(tm), dd(tm)
+                k1z, k1c = _rhs(z, A, AT, Gw, cz(ta), dd(ta), n)
+                k2z, k2c = _rhs(z + 0.5 * hs * k1z, A, AT, Gw, c_mid, d_mid, n)
+                k3z, k3c = _rhs(z + 0.5 * hs * k2z, A, AT, Gw, c_mid, d_mid, n)
+                k4z, k4c = _rhs(z + hs * k3z, A, AT, Gw, cz(tb), dd(tb), n)
+                z = z + (hs / 6.0) * (k1z + 2.0 * k2z + 2.0 * k3z + k4z)
+                cc = cc + (hs / 6.0) * (k1c + 2.0 * k2c + 2.0 * k3c + k4c)
+            Z[k] = z
+            c[k] = cc
+        if broke >= 0:
+            Z[: broke + 1] = np.nan
+            c[: broke + 1] = np.nan
+        P = Z[:, :, :, :n]
+        P[...] = 0.5 * (P + np.swapaxes(P, -1, -2))
+        closed = A[None, None] - Gw[None] @ P
+    finite_rows = np.all(np.isfinite(Z), axis=(-1, -2)) & np.all(np.isfinite(c), axis=-1)[:, None]
+    # The continuous analogue of the stage Hessian (MATH §5b): w I + h Bᵀ P_k B ≻ 0 on the grid.
+    Hc = data.w[:, None, None] * np.eye(data.m) + h * (B.T[None, None] @ P[:N] @ B[None, None])
+    fail = _first_failure(Hc, data.w, finite_rows[:N])
+    norms = np.linalg.norm(np.where(np.isfinite(closed), closed, 0.0), ord=2, axis=(-2, -1))
+    if fail is None:
+        rate = float(np.max(norms))
+    else:  # the arrays are garbage: judge the step by the terminal weights
+        rate = float(np.max(norms[N]))
+    stiffness = h * rate
+
+    if integrator == "euler" and stiffness > EULER_STIFFNESS_LIMIT:
+        scheme = "explicit Euler (integrator euler, the seed's Algorithm A1)"
+        warnings.warn(_coarse_message(data, scheme, stiffness, rate), CoarseStepWarning, 4)
+    if fail is not None:
+        try:
+            _sweep_zoh(data)
+        except RiccatiEscapeError as exc:
+            raise _escape_error(
+                data,
+                1 if exc.part == "shape" else 0,
+                fail[0],
+                f"the {integrator} Riccati sweep blows up (w I + h Bᵀ P B not positive definite)",
+            ) from None
+        raise NoSolutionError(
+            f"{data.scenario.name}: the {integrator} Riccati sweep diverged at "
+            f"t={float(data.t[fail[0]]):.6g} "
+            f"although the problem has a solution (the zoh scheme finds one): "
+            + _coarse_message(data, f"integrator {integrator}", stiffness, rate)
+        )
+
+    KK = (B.T[None, None] @ Z[:N]) / data.w[None, :, None, None]
+    if integrator == "euler":
+        F = I[None, None] + h * (A[None, None] - B[None, None] @ KK[:, :, :, :n])
+        e = -h * (B[None, None] @ KK[:, :, :, n:])
+        return _Sweep("euler", Z, c, KK, F, e, stiffness, None, None)
+    A_d, B_d = discretize(A, B, h)
+    F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
+    e = -(B_d[None, None] @ KK[:, :, :, n:])
+    return _Sweep("rk4", Z, c, KK, F, e, stiffness, A_d, B_d)
+
+
+def _coarse_message(data: _Data, scheme: str, stiffness: float, rate: float) -> str:
+    s = data.scenario
+    h_max = EULER_STIFFNESS_LIMIT / rate if rate > 0 else math.inf
+    steps_min = math.ceil((s.t1 - s.t0) / h_max) if math.isfinite(h_max) else s.steps
+    others = "zoh" if "rk4" in scheme else "zoh or rk4"
+    return (
+        f"{scheme} with step h={data.h:g} is too coarse for the weights (alpha={s.weights.alpha:g}, "
+        f"beta={s.weights.beta:g}, lambda_center={s.weights.lambda_center:g}, "
+        f"lambda_shape={s.weights.lambda_shape:g}): h·max‖A − w⁻¹BBᵀP‖₂ = {stiffness:.3g} "
+        f"(should stay below {EULER_STIFFNESS_LIMIT:g}, MATH §5a); use integrator {others}, "
+        f"or a step below {h_max:.3g} (time.steps >= {steps_min})"
+    )
+
+
+def _sweep(scenario: Scenario, integrator: str | None = None) -> tuple[_Data, _Sweep]:
+    integrator = integrator or scenario.integrator
+    if integrator not in _INTEGRATORS:
+        raise ValueError(f"integrator: expected one of {', '.join(_INTEGRATORS)}, got {integrator!r}")
+    data = _data(scenario)
+    if integrator == "zoh":
+        return data, _sweep_zoh(data)
+    return data, _sweep_continuous(data, integrator)
+
+
+def _solution(data: _Data, sw: _Sweep) -> RiccatiSolution:
+    n = data.n
+    Z, KK = sw.Z, sw.KK
+    return RiccatiSolution(
+        integrator=sw.integrator,
+        t=data.t,
+        P=Z[:, 0, :, :n],
+        p=Z[:, 0, :, n],
+        k=sw.c[:, 0],
+        S=Z[:, 1, :, :n],
+        R=Z[:, 1, :, n:],
+        m=sw.c[:, 1],
+        K_center=KK[:, 0, :, :n],
+        k_center=KK[:, 0, :, n],
+        K_shape=KK[:, 1, :, :n],
+        k_shape=KK[:, 1, :, n:],
+        stiffness=sw.stiffness,
+        A_d=sw.A_d,
+        B_d=sw.B_d,
+    )
+
+
+def _rollout(data: _Data, sw: _Sweep) -> Trajectory:
+    n, N = data.n, data.N
+    s = data.scenario
+    Y = np.zeros((N + 1, 2, n, n))
+    Y[0, 0, :, 0] = s.q0
+    Y[0, 1] = s.X0
+    F, e = sw.F, sw.e
+    with np.errstate(all="ignore"):
+        for k in range(N):
+            y = Y[k + 1]
+            np.matmul(F[k], Y[k], out=y)
+            y += e[k]
+    W = -(sw.KK[:, :, :, :n] @ Y[:N] + sw.KK[:, :, :, n:])
+    return Trajectory(
+        t=data.t,
+        q=np.ascontiguousarray(Y[:, 0, :, 0]),
+        X=np.ascontiguousarray(Y[:, 1]),
+        u=np.ascontiguousarray(W[:, 0, :, 0]),
+        U=np.ascontiguousarray(W[:, 1]),
+    )
+
+
+# --------------------------------------------------------------------------- public functions
+
+
+def riccati_sweep(scenario: Scenario, integrator: str | None = None) -> RiccatiSolution:
+    """Solve the Riccati equations of MATH §4 (seed 16–18) backward from ``t1`` on the scenario's grid.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Needs a target. ``A (n, n)``, ``B (n, m)``, any ``n ≥ 2``; obstacles may move.
+    integrator : {"zoh", "euler", "rk4"}, optional
+        Default ``scenario.integrator`` (MATH §5).
+
+    Raises
+    ------
+    RiccatiEscapeError
+        (a :class:`~.errors.NoSolutionError`) when the solution escapes (MATH §4); the message
+        names the weights and the time.
+    NoSolutionError
+        When ``euler``/``rk4`` diverge on a problem that has a solution (step too coarse);
+        the message names the fix.
+
+    Warns
+    -----
+    CoarseStepWarning
+        ``euler`` with ``h · max‖A − w⁻¹BBᵀP‖₂ > EULER_STIFFNESS_LIMIT`` (MATH §5a).
+    """
+    data, sw = _sweep(scenario, integrator)
+    return _solution(data, sw)
+
+
+def closed_loop(scenario: Scenario, solution: RiccatiSolution) -> Trajectory:
+    """The closed-loop trajectory of ``solution``'s gains from ``(q0, X0)`` (MATH §5).
+
+    ``zoh`` and ``rk4``: controls held over each step, state stepped exactly
+    (``q⁺ = A_d q + B_d u``); ``euler``: explicit Euler for (1), (2) as in Algorithm A1.
+    """
+    data = _data(scenario)
+    n, N = data.n, data.N
+    KK = np.empty((N, 2, data.m, 2 * n))
+    KK[:, 0, :, :n] = solution.K_center
+    KK[:, 0, :, n] = solution.k_center
+    KK[:, 0, :, n + 1 :] = 0.0
+    KK[:, 1, :, :n] = solution.K_shape
+    KK[:, 1, :, n:] = solution.k_shape
+    if solution.integrator == "euler":
+        A, B, h = data.A, data.B, data.h
+        F = np.eye(n)[None, None] + h * (A[None, None] - B[None, None] @ KK[:, :, :, :n])
+        e = -h * (B[None, None] @ KK[:, :, :, n:])
+    else:
+        A_d, B_d = discretize(data.A, data.B, data.h)
+        F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
+        e = -(B_d[None, None] @ KK[:, :, :, n:])
+    sw = _Sweep(solution.integrator, np.empty(0), np.empty(0), KK, F, e, solution.stiffness, None, None)
+    return _rollout(data, sw)
+
+
+def solve_paper(scenario: Scenario, *, certify_result: bool = True) -> SolveResult:
+    """Problem 1 by the paper's method (MATH §4, §5; seed Theorem 1), integrator ``scenario.integrator``.
+
+    Returns a :class:`~.results.SolveResult` with the closed-loop trajectory, the
+    :class:`PaperPolicy`, ``cost`` = ``J_h`` of MATH §5b along the trajectory,
+    ``value_at_t0`` = ``V(t0, q0, X0)`` (the discrete value for ``zoh``, the continuous
+    one for ``euler``/``rk4``) and ``details``: ``"riccati"`` (:class:`RiccatiSolution`),
+    ``"stiffness"``, ``"cost_minus_value"``. ``solve_time_s`` covers the sweep, the closed
+    loop and the cost, not the certificate.
+
+    Parameters
+    ----------
+    certify_result : bool
+        Run the exact certificate (:func:`.certificate.certify`) on the trajectory. When
+        false, the certificate is a placeholder with ``certified=False`` that says so.
+
+    Raises
+    ------
+    NoSolutionError
+        On the Riccati escape (MATH §4) or a diverged ``euler``/``rk4`` sweep.
+    """
+    start = time.perf_counter()
+    data, sw = _sweep(scenario)
+    trajectory = _rollout(data, sw)
+    solution = _solution(data, sw)
+    cost = sampled_cost(scenario, trajectory)
+    value = solution.value(0, scenario.q0, scenario.X0)
+    elapsed = time.perf_counter() - start
+    if certify_result:
+        from .certificate import certify
+
+        certificate = certify(scenario, trajectory)
+    else:
+        certificate = _uncertified(scenario, trajectory)
+    message = f"Riccati sweep ({sw.integrator}), {data.N} steps"
+    if not certificate.certified:
+        reasons = "; ".join(certificate.failures[:3])
+        message += f"; not certified: {reasons}" if reasons else "; not certified"
+    details: dict[str, Any] = {
+        "riccati": solution,
+        "stiffness": sw.stiffness,
+        "cost_minus_value": cost - value,
+    }
+    return SolveResult(
+        method="paper",
+        integrator=sw.integrator,
+        trajectory=trajectory,
+        policy=solution.policy(),
+        certificate=certificate,
+        cost=cost,
+        value_at_t0=value,
+        converged=True,
+        iterations=1,
+        solve_time_s=elapsed,
+        message=message,
+        details=details,
+    )
+
+
+def _uncertified(scenario: Scenario, trajectory: Trajectory) -> Certificate:
+    """A placeholder certificate (``certify_result=False``): terminal errors only, nothing checked."""
+    target = scenario.require_target()
+    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
+    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
+    return Certificate(
+        certified=False,
+        reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),
+        terminal_center_error=e_q,
+        terminal_configuration_error=e_Q,
+        min_clearance=math.nan,
+        max_violation=dict.fromkeys(CONSTRAINT_KEYS, math.nan),
+        tolerance=math.nan,
+        failures=("certificate not computed (certify_result=False): constraints (3)-(6) unchecked",),
+    )
+
+
+# --------------------------------------------------------------------------- the vectorised system
+
+
+def riccati_vectorized(scenario: Scenario, integrator: str | None = None) -> VectorizedRiccati:
+    """The Riccati equations of the full system ``z = (q, vec X) ∈ R^{n+n²}`` (MATH §2, §4).
+
+    A plain, unbatched implementation for ``ż = 𝒜 z + ℬ w`` with
+    ``𝒜 = blkdiag(A, I ⊗ A)``, ``ℬ = blkdiag(B, I ⊗ B)``, control weight
+    ``blkdiag(α I_m, β I_{mn})`` and state weight ``blkdiag(−Γ I_n, γ_X I_{n²})``: the
+    ``(n + n²)``-dimensional problem that MATH §4 says collapses to the ``n × n`` one.
+    ``zoh`` discretises the big system itself (``dynamics.discretize(𝒜, ℬ, h)``).
+    Meant for tests and small ``n``: it costs ``O(N n⁶)``.
+    """
+    integrator = integrator or scenario.integrator
+    if integrator not in _INTEGRATORS:
+        raise ValueError(f"integrator: expected one of {', '.join(_INTEGRATORS)}, got {integrator!r}")
+    target = scenario.require_target()
+    n, m, N, h = scenario.n, scenario.m, scenario.steps, scenario.h
+    w = scenario.weights
+    dz = n + n * n
+    bigA, bigB = vectorized_system(scenario.A, scenario.B)
+    gammas = scenario.obstacle_gammas() if scenario.obstacles else np.zeros(0)
+    Gamma = float(np.sum(gammas))
+    Qs = np.diag(np.concatenate([np.full(n, -Gamma), np.full(n * n, w.gamma_shape)]))
+    Rw = np.diag(np.concatenate([np.full(m, w.alpha), np.full(m * n, w.beta)]))
+    X_ref_vec = scenario.X_ref.flatten(order="F")
+
+    def forcing(tk: float) -> tuple[FloatArray, float]:
+        ell = np.zeros(dz)
+        d = 0.0
+        for ob in scenario.obstacles:
+            qb = ob.center_at(tk, scenario.t0)
+            ell[:n] += ob.gamma * qb
+            d -= ob.gamma * float(qb @ qb)
+        ell[n:] = -w.gamma_shape * X_ref_vec
+        d += w.gamma_shape * float(X_ref_vec @ X_ref_vec)
+        return ell, d
+
+    t = scenario.times
+    P = np.empty((N + 1, dz, dz))
+    p = np.empty((N + 1, dz))
+    c = np.empty(N + 1)
+    P[N] = np.diag(np.concatenate([np.full(n, w.lambda_center), np.full(n * n, w.lambda_shape)]))
+    p[N] = np.concatenate(
+        [-w.lambda_center * target.center, -w.lambda_shape * target.shape.flatten(order="F")]
+    )
+    c[N] = w.lambda_center * float(target.center @ target.center) + w.lambda_shape * float(
+        np.sum(target.shape**2)
+    )
+    if integrator == "zoh":
+        Ad, Bd = discretize(bigA, bigB, h)
+        for k in range(N - 1, -1, -1):
+            Pn, pn = P[k + 1], p[k + 1]
+            H = h * Rw + Bd.T @ Pn @ Bd
+            K = np.linalg.solve(H, Bd.T @ Pn @ Ad)
+            kff = np.linalg.solve(H, Bd.T @ pn)
+            ell, d = forcing(float(t[k]))
+            P[k] = h * Qs + Ad.T @ Pn @ Ad - Ad.T @ Pn @ Bd @ K
+            p[k] = h * ell + (Ad - Bd @ K).T @ pn
+            c[k] = h * d + c[k + 1] - pn @ Bd @ kff
+        return VectorizedRiccati(integrator, t, P, p, c)
+
+    G = bigB @ np.linalg.solve(Rw, bigB.T)
+
+    def f(tk: float, Pk: FloatArray, pk: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+        ell, d = forcing(tk)
+        dP = Pk @ bigA + bigA.T @ Pk - Pk @ G @ Pk + Qs
+        dp = (bigA - G @ Pk).T @ pk + ell
+        dc = -float(pk @ G @ pk) + d
+        return dP, dp, dc
+
+    for k in range(N - 1, -1, -1):
+        Pn, pn, cn = P[k + 1], p[k + 1], c[k + 1]
+        t1, tm, t0 = float(t[k + 1]), 0.5 * float(t[k] + t[k + 1]), float(t[k])
+        if integrator == "euler":
+            dP, dp, dc = f(t1, Pn, pn)
+            P[k], p[k], c[k] = Pn + h * dP, pn + h * dp, cn + h * dc
+            continue
+        a1 = f(t1, Pn, pn)
+        a2 = f(tm, Pn + 0.5 * h * a1[0], pn + 0.5 * h * a1[1])
+        a3 = f(tm, Pn + 0.5 * h * a2[0], pn + 0.5 * h * a2[1])
+        a4 = f(t0, Pn + h * a3[0], pn + h * a3[1])
+        P[k] = Pn + h / 6.0 * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0])
+        p[k] = pn + h / 6.0 * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1])
+        c[k] = cn + h / 6.0 * (a1[2] + 2 * a2[2] + 2 * a3[2] + a4[2])
+    return VectorizedRiccati(integrator, t, P, p, c)
