@@ -1,0 +1,573 @@
+"""Baseline: CasADi + IPOPT on the same discrete problems as the project's solvers.
+
+Two problems, both on the zero-order-hold grid of MATH §5b (``A_d, B_d`` from
+``core.dynamics.discretize``), with the states ``q_k, X_k`` (``k = 0..N``) and the
+controls ``u_k, U_k`` (``k = 0..N−1``) as decision variables, the dynamics as
+equality constraints and ``q_0, X_0`` fixed by equal bounds:
+
+**Constrained problem** (the one ``core/ilqr.solve_constrained`` solves, MATH §6):
+minimise ``J_h`` with ``γ_b = 0``::
+
+    J_h = Σ_k h (α‖u_k‖² + β‖U_k‖_F² + γ_X‖X_k − X_ref‖_F²) + λ_q‖q_N − q_T‖² + λ_X‖X_N − X_T‖_F²
+
+subject to, at every step ``k = 1..N``:
+
+* (3) ``‖u_k‖² ≤ μ²`` and ``‖U_k‖_F² ≤ ν²`` (``k = 0..N−1``), when finite;
+* (4), (5) ``r_max² I − X_k X_kᵀ ⪰ 0`` and ``X_k X_kᵀ − r_min² I ⪰ 0``, written as
+  ``e_j(M) ≥ 0`` for ``j = 1..n``, the coefficients of the characteristic
+  polynomial of the symmetric matrix ``M`` (elementary symmetric functions of its
+  eigenvalues, from the traces of its powers by Newton's identities). A symmetric
+  matrix is positive semidefinite exactly when all of them are ``≥ 0`` (its
+  characteristic polynomial is real-rooted with alternating signs, so it has no
+  negative root, by Descartes): an exact, polynomial (smooth) description in any
+  dimension. In 2-D it is the trace/determinant test. Where several eigenvalues
+  sit on a bound at once the constraint gradients are linearly dependent (LICQ
+  fails there); IPOPT copes with that in practice;
+* (6) exact clearance, for every obstacle ``b``, with an auxiliary ``l_{bk} ∈ Rⁿ``::
+
+      ‖l‖² ≤ 1,   ⟨l, q_k − q_b(t_k)⟩ − sqrt(‖X_kᵀ l‖² + ε) − sqrt(lᵀ Q_b l + ε) ≥ δ.
+
+  Why this is ``sd ≥ δ`` (MATH §3): write ``g(l) = ⟨l, d⟩ − ‖X_kᵀl‖ − ‖Q_b^{1/2}l‖``
+  (``ε = 0``). ``g`` is positively homogeneous, so ``sd = max_{‖l‖=1} g``. If
+  ``sd ≥ δ`` the unit maximiser satisfies both inequalities. Conversely, if
+  ``‖l‖ ≤ 1`` and ``g(l) ≥ δ > 0`` then ``l ≠ 0`` and
+  ``sd ≥ g(l/‖l‖) = g(l)/‖l‖ ≥ δ``. With ``ε > 0`` the smoothed ``g_ε ≤ g``,
+  so ``g_ε ≥ δ`` still implies ``sd ≥ δ`` (never optimistic), and it costs at most
+  ``2√ε`` of clearance (``sqrt(a + ε) ≤ sqrt(a) + √ε``): with the default
+  ``ε = 1e-12`` that is 2e-6 length units. ``ε`` keeps the square roots
+  differentiable at ``l = 0``, which IPOPT may visit. For ``δ = 0`` the ball
+  ``‖l‖ ≤ 1`` would admit the trivial ``l = 0`` in the unsmoothed form, so then
+  the constraint is the sphere ``‖l‖² = 1``. ``g`` is concave in ``l``, so for a
+  fixed state the feasible ``l`` form a convex set; jointly with ``q`` the
+  problem is nonconvex (bilinear ``⟨l, q⟩``), as is the original.
+
+**Paper problem** (the one ``core/riccati.solve_paper`` with ``zoh`` solves exactly,
+MATH §5b): the same variables and dynamics, no inequality constraints, and the
+cost ``J_h`` *with* the obstacle reward ``−h Σ_b γ_b ‖q_k − q_b(t_k)‖²``. It is a
+QP; the reward makes its Hessian indefinite in ``q``, and it has a (unique)
+minimum exactly when the Riccati recursion does not escape.
+
+IPOPT runs with the exact Hessian, ``tol = 1e-8``, ``constr_viol_tol = 1e-6``,
+``print_level = 0``, MUMPS. The times reported are IPOPT's own ``t_wall_total``
+(from the solver statistics) and the wall time of the call; building the CasADi
+expression graph and its derivatives is timed separately and is not part of
+either.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+try:
+    import casadi as ca
+except ImportError:  # pragma: no cover - exercised only without the bench extras
+    ca = None
+
+__all__ = [
+    "CASADI_AVAILABLE",
+    "IpoptProblem",
+    "IpoptResult",
+    "build_constrained",
+    "build_paper",
+    "clearance_by_auxiliary_vector",
+    "initial_guess_vector",
+    "sd_witness",
+    "solve",
+]
+
+CASADI_AVAILABLE = ca is not None
+
+#: IPOPT settings of the brief; ``max_cpu_time`` caps a runaway solve (reported, not hidden).
+DEFAULT_OPTIONS: dict[str, Any] = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.tol": 1e-8,
+    "ipopt.constr_viol_tol": 1e-6,
+    "ipopt.hessian_approximation": "exact",
+    "ipopt.max_iter": 3000,
+    "ipopt.max_cpu_time": 300.0,
+    "print_time": False,
+    "record_time": True,
+}
+
+
+def _require_casadi() -> None:
+    if ca is None:
+        raise RuntimeError(
+            "casadi is not installed: run `bash scripts/setup.sh --bench` (requirements/bench.txt)"
+        )
+
+
+@dataclass
+class IpoptProblem:
+    """A built NLP: the CasADi solver, its bounds, and the layout of the decision vector.
+
+    The layout of ``x`` is ``[q (n, N+1), X (n, n(N+1)), u (m, N), U (m, nN), l (n, nb·N)]``,
+    each block flattened column-major (CasADi's order); ``X_k`` is columns
+    ``kn … kn+n−1`` of the ``X`` block, ``U_k`` likewise, and ``l_{bk}`` (``k = 1..N``)
+    is column ``(k−1)·nb + b`` of the ``l`` block.
+    """
+
+    kind: str
+    solver: Any
+    n: int
+    m: int
+    steps: int
+    n_obstacles: int
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    parameters: np.ndarray
+    build_time_s: float
+    offsets: dict[str, tuple[int, int]] = field(default_factory=dict)
+    epsilon: float = 1e-12
+    scenario: Any = None
+
+    @property
+    def n_variables(self) -> int:
+        return int(self.lbx.size)
+
+    @property
+    def n_constraints(self) -> int:
+        return int(self.lbg.size)
+
+
+@dataclass(frozen=True)
+class IpoptResult:
+    """The outcome of one IPOPT solve.
+
+    ``q (N+1, n)``, ``X (N+1, n, n)``, ``u (N, m)``, ``U (N, m, n)``; ``objective`` is
+    IPOPT's ``f`` at the solution (``J_h`` of the problem it solved, up to the constant
+    stage term of the fixed ``q_0, X_0``, which is included).
+    """
+
+    q: np.ndarray
+    X: np.ndarray
+    u: np.ndarray
+    U: np.ndarray
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    ipopt_time_s: float
+    wall_time_s: float
+    x: np.ndarray
+
+
+def _offsets(n: int, m: int, N: int, nb: int, with_l: bool) -> dict[str, tuple[int, int]]:
+    sizes = {
+        "q": n * (N + 1),
+        "X": n * n * (N + 1),
+        "u": m * N,
+        "U": m * n * N,
+        "l": n * nb * N if with_l else 0,
+    }
+    out: dict[str, tuple[int, int]] = {}
+    start = 0
+    for key, size in sizes.items():
+        out[key] = (start, start + size)
+        start += size
+    return out
+
+
+def _elementary_symmetric(M: Any, n: int) -> list[Any]:
+    """``e_1 … e_n`` of the eigenvalues of ``M`` via Newton's identities (traces of powers)."""
+    powers = [M]
+    for _ in range(n - 1):
+        powers.append(ca.mtimes(powers[-1], M))
+    p = [ca.trace(P) for P in powers]
+    e = [1]
+    for k in range(1, n + 1):
+        s = 0
+        for i in range(1, k + 1):
+            s += (-1) ** (i - 1) * e[k - i] * p[i - 1]
+        e.append(s / k)
+    return e[1:]
+
+
+def _grid_obstacles(scenario: Any, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres on the grid ``t_first … t_{first+N−1}`` ``(n, nb·N)``, ``vec Q_b`` ``(n², nb)``, ``γ_b``."""
+    N, n = scenario.steps, scenario.n
+    nb = len(scenario.obstacles)
+    times = scenario.times[first : first + N]
+    centers = np.zeros((N, nb, n))
+    for b, ob in enumerate(scenario.obstacles):
+        centers[:, b, :] = ob.center_at(times, scenario.t0)
+    flat_centers = centers.reshape(N * nb, n).T  # column (k·nb + b)
+    configs = np.zeros((n * n, max(nb, 0)))
+    for b, ob in enumerate(scenario.obstacles):
+        configs[:, b] = ob.configuration.reshape(-1, order="F")
+    return np.ascontiguousarray(flat_centers), configs, scenario.obstacle_gammas()
+
+
+def _common(scenario: Any, with_l: bool) -> tuple[Any, ...]:
+    """Symbols, blocks and dynamics equalities shared by both problems."""
+    from ellipsoid_ros.core.dynamics import discretize
+
+    n, m, N = scenario.n, scenario.m, scenario.steps
+    nb = len(scenario.obstacles) if with_l else 0
+    off = _offsets(n, m, N, nb, with_l)
+    x = ca.SX.sym("x", off["l"][1])
+
+    def block(key: str, rows: int) -> Any:
+        a, b = off[key]
+        return ca.reshape(x[a:b], rows, (b - a) // rows) if b > a else ca.SX(rows, 0)
+
+    q = block("q", n)
+    X = block("X", n)
+    u = block("u", m)
+    U = block("U", m)
+    L = block("l", n)
+    A_d, B_d = discretize(scenario.A, scenario.B, scenario.h)
+    A_d = ca.DM(A_d)
+    B_d = ca.DM(B_d)
+    g_dyn = [
+        ca.vec(q[:, 1:] - ca.mtimes(A_d, q[:, :-1]) - ca.mtimes(B_d, u)),
+        ca.vec(X[:, n:] - ca.mtimes(A_d, X[:, :-n]) - ca.mtimes(B_d, U)),
+    ]
+    return x, off, q, X, u, U, L, g_dyn
+
+
+def _fixed_start_bounds(scenario: Any, off: dict[str, tuple[int, int]], size: int) -> tuple[Any, Any]:
+    lbx = -np.inf * np.ones(size)
+    ubx = np.inf * np.ones(size)
+    n = scenario.n
+    a = off["q"][0]
+    lbx[a : a + n] = ubx[a : a + n] = scenario.q0
+    a = off["X"][0]
+    lbx[a : a + n * n] = ubx[a : a + n * n] = scenario.X0.reshape(-1, order="F")
+    return lbx, ubx
+
+
+def _tracking_cost(scenario: Any, q: Any, X: Any, u: Any, U: Any) -> Any:
+    target = scenario.require_target()
+    w = scenario.weights
+    n, N, h = scenario.n, scenario.steps, scenario.h
+    J = h * w.alpha * ca.sumsqr(u) + h * w.beta * ca.sumsqr(U)
+    if w.gamma_shape != 0.0:
+        X_ref = ca.repmat(ca.DM(scenario.X_ref), 1, N)
+        J += h * w.gamma_shape * ca.sumsqr(X[:, : n * N] - X_ref)
+    J += w.lambda_center * ca.sumsqr(q[:, N] - ca.DM(target.center))
+    J += w.lambda_shape * ca.sumsqr(X[:, n * N :] - ca.DM(target.shape))
+    return J
+
+
+def build_constrained(
+    scenario: Any, *, epsilon: float = 1e-12, options: dict[str, Any] | None = None
+) -> IpoptProblem:
+    """The exact-clearance NLP of the module docstring for ``scenario`` (its ``γ_b`` are ignored).
+
+    Obstacle centres on the grid and their configurations are solver parameters, so
+    :func:`with_obstacles_moved` can reuse one build for moved obstacles.
+    """
+    _require_casadi()
+    started = time.perf_counter()
+    n, m, N = scenario.n, scenario.m, scenario.steps
+    nb = len(scenario.obstacles)
+    c = scenario.constraints
+    x, off, q, X, u, U, L, g_dyn = _common(scenario, with_l=True)
+    g: list[Any] = list(g_dyn)
+    lbg: list[np.ndarray] = [np.zeros(g_dyn[0].numel()), np.zeros(g_dyn[1].numel())]
+    ubg: list[np.ndarray] = [np.zeros(g_dyn[0].numel()), np.zeros(g_dyn[1].numel())]
+
+    def add(expr: Any, lower: float, upper: float) -> None:
+        expr = ca.vec(expr)
+        g.append(expr)
+        lbg.append(np.full(expr.numel(), lower))
+        ubg.append(np.full(expr.numel(), upper))
+
+    # (3) controls
+    if math.isfinite(c.mu):
+        add(ca.sum1(u**2), -np.inf, c.mu**2)
+    if math.isfinite(c.nu):
+        add(ca.sum1(ca.reshape(U, m * n, N) ** 2), -np.inf, c.nu**2)
+    # (4), (5) sizes, k = 1..N, via a mapped per-step function
+    if math.isfinite(c.r_max) or c.r_min > 0.0:
+        Xk = ca.SX.sym("Xk", n, n)
+        Qk = ca.mtimes(Xk, Xk.T)
+        terms = []
+        if math.isfinite(c.r_max):
+            terms += _elementary_symmetric(c.r_max**2 * ca.SX.eye(n) - Qk, n)
+        if c.r_min > 0.0:
+            terms += _elementary_symmetric(Qk - c.r_min**2 * ca.SX.eye(n), n)
+        size_fn = ca.Function("size", [ca.vec(Xk)], [ca.vertcat(*terms)])
+        add(size_fn.map(N)(ca.reshape(X[:, n:], n * n, N)), 0.0, np.inf)
+    # (6) exact clearance with the auxiliary vectors, k = 1..N
+    P = ca.SX.sym("p", n * nb * N + n * n * nb)
+    if nb > 0:
+        centers = ca.reshape(P[: n * nb * N], n, nb * N)
+        configs = ca.reshape(P[n * nb * N :], n * n, nb)
+        qs, Xs, ls, cs, Qs = (
+            ca.SX.sym("q", n),
+            ca.SX.sym("X", n, n),
+            ca.SX.sym("l", n),
+            ca.SX.sym("c", n),
+            ca.SX.sym("Qb", n, n),
+        )
+        clearance = (
+            ca.dot(ls, qs - cs)
+            - ca.sqrt(ca.sumsqr(ca.mtimes(Xs.T, ls)) + epsilon)
+            - ca.sqrt(ca.dot(ls, ca.mtimes(Qs, ls)) + epsilon)
+        )
+        clear_fn = ca.Function(
+            "clearance", [qs, ca.vec(Xs), ls, cs, ca.vec(Qs)], [clearance, ca.sumsqr(ls)]
+        ).map(N * nb)
+        q_rep = ca.repmat(q[:, 1:], nb, 1)  # stack nb copies, then reshape to one column per (k, b)
+        q_pairs = ca.reshape(q_rep, n, N * nb)
+        X_vec = ca.reshape(X[:, n:], n * n, N)
+        X_pairs = ca.reshape(ca.repmat(X_vec, nb, 1), n * n, N * nb)
+        Q_pairs = ca.repmat(configs, 1, N)
+        gap, norm2 = clear_fn(q_pairs, X_pairs, L, centers, Q_pairs)
+        add(gap, c.delta, np.inf)
+        if c.delta > 0.0:
+            add(norm2, -np.inf, 1.0)
+        else:
+            add(norm2, 1.0, 1.0)
+    J = _tracking_cost(scenario, q, X, u, U)
+    nlp = {"x": x, "f": J, "g": ca.vertcat(*g), "p": P}
+    opts = dict(DEFAULT_OPTIONS)
+    opts.update(options or {})
+    solver = ca.nlpsol("constrained", "ipopt", nlp, opts)
+    lbx, ubx = _fixed_start_bounds(scenario, off, x.numel())
+    centers_np, configs_np, _ = _grid_obstacles(scenario, first=1)
+    parameters = np.concatenate([centers_np.reshape(-1, order="F"), configs_np.reshape(-1, order="F")])
+    return IpoptProblem(
+        kind="constrained",
+        solver=solver,
+        n=n,
+        m=m,
+        steps=N,
+        n_obstacles=nb,
+        lbx=lbx,
+        ubx=ubx,
+        lbg=np.concatenate(lbg),
+        ubg=np.concatenate(ubg),
+        parameters=parameters,
+        build_time_s=time.perf_counter() - started,
+        offsets=off,
+        epsilon=epsilon,
+        scenario=scenario,
+    )
+
+
+def with_obstacles_moved(problem: IpoptProblem, scenario: Any) -> IpoptProblem:
+    """The same built solver for a scenario that differs only in obstacle centres/configurations/q0/X0."""
+    if len(scenario.obstacles) != problem.n_obstacles or scenario.steps != problem.steps:
+        raise ValueError("with_obstacles_moved: the number of obstacles and steps must not change")
+    centers_np, configs_np, _ = _grid_obstacles(scenario, first=1)
+    parameters = np.concatenate([centers_np.reshape(-1, order="F"), configs_np.reshape(-1, order="F")])
+    lbx, ubx = _fixed_start_bounds(scenario, problem.offsets, problem.n_variables)
+    new = IpoptProblem(**{**problem.__dict__})
+    new.parameters, new.lbx, new.ubx, new.scenario = parameters, lbx, ubx, scenario
+    return new
+
+
+def build_paper(scenario: Any, *, options: dict[str, Any] | None = None) -> IpoptProblem:
+    """The paper's discrete problem (MATH §5b): ``J_h`` with the obstacle reward, dynamics only."""
+    _require_casadi()
+    started = time.perf_counter()
+    n, m, N = scenario.n, scenario.m, scenario.steps
+    x, off, q, X, u, U, _L, g_dyn = _common(scenario, with_l=False)
+    J = _tracking_cost(scenario, q, X, u, U)
+    centers_np, _, gammas = _grid_obstacles(scenario, first=0)
+    nb = len(scenario.obstacles)
+    for b in range(nb):
+        if gammas[b] != 0.0:
+            cb = ca.DM(centers_np[:, b::nb])  # (n, N): q_b(t_k), k = 0..N−1
+            J -= scenario.h * gammas[b] * ca.sumsqr(q[:, :N] - cb)
+    opts = dict(DEFAULT_OPTIONS)
+    opts.update(options or {})
+    solver = ca.nlpsol("paper", "ipopt", {"x": x, "f": J, "g": ca.vertcat(*g_dyn)}, opts)
+    lbx, ubx = _fixed_start_bounds(scenario, off, x.numel())
+    size = g_dyn[0].numel() + g_dyn[1].numel()
+    return IpoptProblem(
+        kind="paper",
+        solver=solver,
+        n=n,
+        m=m,
+        steps=N,
+        n_obstacles=0,
+        lbx=lbx,
+        ubx=ubx,
+        lbg=np.zeros(size),
+        ubg=np.zeros(size),
+        parameters=np.zeros(0),
+        build_time_s=time.perf_counter() - started,
+        offsets=off,
+        scenario=scenario,
+    )
+
+
+def _fibonacci_sphere(count: int) -> np.ndarray:
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (1.0 + 5.0**0.5) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def sd_witness(d: np.ndarray, Q: np.ndarray, Qb: np.ndarray, resolution: int = 2048) -> tuple[Any, Any]:
+    """Approximate ``sd`` and its unit maximiser ``l*`` for many pairs, by a dense direction search.
+
+    Parameters
+    ----------
+    d : ndarray, shape (P, n)
+        ``q − q_b`` per pair.
+    Q, Qb : ndarray, shape (P, n, n)
+        Configurations of the container and the obstacle.
+
+    Returns
+    -------
+    sd : ndarray, shape (P,)
+    l : ndarray, shape (P, n)
+
+    Notes
+    -----
+    Used only to initialise the auxiliary vectors (and as a cross-check in tests). In
+    2-D it searches ``resolution`` angles and refines by a golden-section step; in
+    3-D a Fibonacci sphere of ``resolution`` points followed by projected gradient
+    steps. Higher dimensions fall back to random directions.
+    """
+    P, n = d.shape
+    if n == 2:
+        theta = np.linspace(0.0, 2 * math.pi, resolution, endpoint=False)
+        G = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    elif n == 3:
+        G = _fibonacci_sphere(resolution)
+    else:
+        G = np.random.default_rng(0).standard_normal((resolution * 4, n))
+        G /= np.linalg.norm(G, axis=1, keepdims=True)
+
+    def value(L: np.ndarray) -> np.ndarray:  # L: (P, M, n)
+        lin = np.einsum("pmi,pi->pm", L, d)
+        a = np.einsum("pmi,pij,pmj->pm", L, Q, L)
+        b = np.einsum("pmi,pij,pmj->pm", L, Qb, L)
+        return lin - np.sqrt(np.maximum(a, 0.0)) - np.sqrt(np.maximum(b, 0.0))
+
+    vals = value(np.broadcast_to(G, (P, *G.shape)))
+    best = np.argmax(vals, axis=1)
+    if n == 2:
+        lo = theta[best] - 2 * math.pi / resolution
+        hi = theta[best] + 2 * math.pi / resolution
+        golden = (5.0**0.5 - 1.0) / 2.0
+        for _ in range(40):
+            a = hi - golden * (hi - lo)
+            b = lo + golden * (hi - lo)
+            fa = value(np.stack([np.cos(a), np.sin(a)], axis=1)[:, None, :])[:, 0]
+            fb = value(np.stack([np.cos(b), np.sin(b)], axis=1)[:, None, :])[:, 0]
+            left = fa > fb
+            hi = np.where(left, b, hi)
+            lo = np.where(left, lo, a)
+        t = 0.5 * (lo + hi)
+        l = np.stack([np.cos(t), np.sin(t)], axis=1)
+    else:
+        l = G[best].copy()
+        step = 0.05
+        for _ in range(200):
+            a = np.sqrt(np.einsum("pi,pij,pj->p", l, Q, l))
+            b = np.sqrt(np.einsum("pi,pij,pj->p", l, Qb, l))
+            grad = (
+                d - np.einsum("pij,pj->pi", Q, l) / a[:, None] - np.einsum("pij,pj->pi", Qb, l) / b[:, None]
+            )
+            grad -= np.sum(grad * l, axis=1, keepdims=True) * l  # tangent part
+            trial = l + step * grad
+            trial /= np.linalg.norm(trial, axis=1, keepdims=True)
+            better = value(trial[:, None, :])[:, 0] >= value(l[:, None, :])[:, 0]
+            l = np.where(better[:, None], trial, l)
+            step *= 0.97
+    return value(l[:, None, :])[:, 0], l
+
+
+def initial_guess_vector(
+    problem: IpoptProblem, q: np.ndarray, X: np.ndarray, u: np.ndarray, U: np.ndarray
+) -> np.ndarray:
+    """The decision vector of a trajectory; each ``l_{bk}`` starts at the ``sd`` maximiser for that state."""
+    off, n, N = problem.offsets, problem.n, problem.steps
+    x0 = np.zeros(problem.n_variables)
+
+    def put(key: str, array: np.ndarray) -> None:
+        a, b = off[key]
+        x0[a:b] = array
+
+    put("q", np.asarray(q).T.reshape(-1, order="F"))
+    put("X", np.concatenate(list(X), axis=1).reshape(-1, order="F"))
+    put("u", np.asarray(u).T.reshape(-1, order="F"))
+    put("U", np.concatenate(list(U), axis=1).reshape(-1, order="F"))
+    nb = problem.n_obstacles
+    if problem.kind == "constrained" and nb > 0:
+        scenario = problem.scenario
+        centers, _, _ = _grid_obstacles(scenario, first=1)  # (n, nb·N), column k·nb + b
+        d = np.repeat(np.asarray(q)[1:], nb, axis=0) - centers.T
+        Qk = np.einsum("kij,klj->kil", X[1:], X[1:])
+        Qc = np.repeat(Qk, nb, axis=0)
+        Qb = np.tile(np.stack([ob.configuration for ob in scenario.obstacles]), (N, 1, 1))
+        _, l = sd_witness(d, Qc, Qb, resolution=720 if n == 2 else 1500)
+        put("l", l.T.reshape(-1, order="F"))
+    return x0
+
+
+def solve(problem: IpoptProblem, x0: np.ndarray) -> IpoptResult:
+    """Run IPOPT from ``x0``; the fixed ``q_0, X_0`` are enforced by the bounds whatever ``x0`` says."""
+    _require_casadi()
+    x0 = np.clip(x0, problem.lbx, problem.ubx)
+    started = time.perf_counter()
+    out = problem.solver(
+        x0=x0, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg, p=problem.parameters
+    )
+    wall = time.perf_counter() - started
+    stats = problem.solver.stats()
+    x = np.asarray(out["x"]).ravel()
+    off, n, m, N = problem.offsets, problem.n, problem.m, problem.steps
+
+    def get(key: str, rows: int) -> np.ndarray:
+        a, b = off[key]
+        return x[a:b].reshape(rows, -1, order="F")
+
+    q = get("q", n).T.copy()
+    X = np.stack(np.split(get("X", n), N + 1, axis=1))
+    u = get("u", m).T.copy()
+    U = np.stack(np.split(get("U", m), N, axis=1))
+    return IpoptResult(
+        q=q,
+        X=X,
+        u=u,
+        U=U,
+        objective=float(out["f"]),
+        status=str(stats.get("return_status", "")),
+        success=bool(stats.get("success", False)),
+        iterations=int(stats.get("iter_count", -1)),
+        ipopt_time_s=float(stats.get("t_wall_total", float("nan"))),
+        wall_time_s=wall,
+        x=x,
+    )
+
+
+def clearance_by_auxiliary_vector(
+    d: np.ndarray, Q: np.ndarray, Qb: np.ndarray, *, epsilon: float = 1e-12
+) -> float:
+    """``max_{‖l‖≤1} g_ε(l)`` for one pair, with the baseline's own clearance expression and IPOPT.
+
+    By the argument in the module docstring this is ``max(sd, 0)`` up to ``2√ε``
+    (the maximum over the ball of a positively homogeneous function), so
+    ``≥ δ`` exactly when ``sd ≥ δ``. Used by the tests to check the formulation.
+    """
+    _require_casadi()
+    n = d.shape[0]
+    l = ca.SX.sym("l", n)
+    g = (
+        ca.dot(l, ca.DM(d))
+        - ca.sqrt(ca.dot(l, ca.mtimes(ca.DM(Q), l)) + epsilon)
+        - ca.sqrt(ca.dot(l, ca.mtimes(ca.DM(Qb), l)) + epsilon)
+    )
+    solver = ca.nlpsol(
+        "pair", "ipopt", {"x": l, "f": -g, "g": ca.sumsqr(l)}, {**DEFAULT_OPTIONS, "record_time": False}
+    )
+    start = d / max(np.linalg.norm(d), 1e-12)
+    out = solver(x0=start, lbg=-np.inf, ubg=1.0)
+    return float(-out["f"])
