@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -555,13 +556,13 @@ class BagReader:
         name = self.mcap_path
         try:
             header = self._reader.get_header()
-        except (McapError, EOFError, ValueError, OSError) as exc:
-            raise RecordingError(f"{name}: unreadable MCAP header ({exc})") from None
+        except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+            raise RecordingError(f"{name}: truncated or corrupt MCAP header ({exc})") from None
         if header.profile != "ros2":
             raise RecordingError(f"{name}: MCAP profile is {header.profile!r}, not 'ros2'")
         try:
             summary = self._reader.get_summary()
-        except (McapError, EOFError, ValueError, OSError, IndexError):
+        except (McapError, EOFError, ValueError, OSError, IndexError, struct.error):
             summary = None
             truncated = True
         else:
@@ -654,7 +655,7 @@ class BagReader:
                 yield RecordedMessage(
                     channel.topic, message.log_time, message.publish_time, bytes(message.data)
                 )
-        except (McapError, EOFError, ValueError) as exc:
+        except (McapError, EOFError, ValueError, struct.error) as exc:
             raise RecordingError(f"{self.mcap_path}: corrupt data ({exc})") from None
 
     def decoded(self, topics: Iterable[str] | None = None) -> Iterator[tuple[RecordedMessage, Any]]:
@@ -678,7 +679,7 @@ class BagReader:
                     ),
                     decoder(message.data),
                 )
-        except (McapError, EOFError) as exc:
+        except (McapError, EOFError, struct.error) as exc:
             raise RecordingError(f"{self.mcap_path}: corrupt data ({exc})") from None
 
     def close(self) -> None:
