@@ -203,6 +203,8 @@ class Manoeuvre:
         self._next_id = 0
         self._in_flight: PlanRequest | None = None
         self._hold: tuple[FloatArray, FloatArray] | None = None
+        #: The state at ``t_final``, before the hold (``None`` until then).
+        self.terminal_state: tuple[FloatArray, FloatArray] | None = None
         self._discretized: dict[float, tuple[FloatArray, FloatArray]] = {}
         if start_with_target and base.target is not None:
             self.set_target(base.target, base.t0)
@@ -444,6 +446,7 @@ class Manoeuvre:
 
     def _enter_hold(self) -> None:
         assert self.target is not None
+        self.terminal_state = (self.q.copy(), self.X.copy())
         if in_target_set(self.q, self.X, self.target):
             self._hold = (self.target.center.copy(), self.target.shape.copy())
         else:

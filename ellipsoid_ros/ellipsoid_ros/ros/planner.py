@@ -68,6 +68,7 @@ class PlannerConfig:
     setpoint_lookahead: float
     layout: tuple[float, ...]
     tube_markers: int
+    obstacle_wait: float
     target_tolerance_center: float
     target_tolerance_configuration: float
 
@@ -191,6 +192,7 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         setpoint_lookahead=_number(values, "setpoint_lookahead", minimum=0.0),
         layout=layout,
         tube_markers=tube,
+        obstacle_wait=_number(values, "obstacle_wait", minimum=0.0),
         target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
         target_tolerance_configuration=_number(
             values, "target_tolerance.configuration", minimum=0.0, strict=True
@@ -217,6 +219,7 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "setpoint_lookahead": 0.0,
         "layout": [],
         "tube_markers": 12,
+        "obstacle_wait": 2.0,
         "target_tolerance.center": target.tolerance_center if target else 0.05,
         "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
     }
@@ -264,7 +267,9 @@ class PlannerNode(Node):
         self._plan_started_stamp = float("nan")
         self._last_latency = float("nan")
         self._last_phase: Phase | None = None
-        self._mono_start = time.monotonic()
+        self._mono_start = self._created = time.monotonic()
+        self._clock_started = scenario.target is None
+        self._obstacles_seen = False
         self.manoeuvre = Manoeuvre(self.config.base, self._options(self.config))
 
         self._pub_setpoint = self.create_publisher(
@@ -346,8 +351,20 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ inputs
 
     def _now(self) -> float:
-        """Manoeuvre time: the scenario's ``t0`` at node start, then wall-clock seconds (monotonic)."""
+        """Manoeuvre time: the scenario's ``t0``, then wall-clock seconds (monotonic).
+
+        With a target in the scenario the clock starts when the first solve ends, so
+        the manoeuvre follows its plan from ``t0`` as the offline solution does,
+        however long start-up and the first solve took.
+        """
+        if not self._clock_started:
+            return self._scenario_file.t0
         return self._scenario_file.t0 + (time.monotonic() - self._mono_start)
+
+    def _start_clock(self) -> None:
+        if not self._clock_started:
+            self._mono_start = time.monotonic()
+            self._clock_started = True
 
     def _rebuild_obstacles(self) -> None:
         """Obstacles for the core from the raw geometry (called under the lock)."""
@@ -378,6 +395,7 @@ class PlannerNode(Node):
             )
             return
         with self._lock:
+            self._obstacles_seen = True
             self._raw_obstacles = conv.apply_obstacle_updates(self._raw_obstacles, updates)
             self._rebuild_obstacles()
             self._wake.notify()
@@ -441,6 +459,10 @@ class PlannerNode(Node):
             with self._wake:
                 request: PlanRequest | None = None
                 while not self._stop:
+                    waiting = self._startup_wait()
+                    if waiting > 0.0:
+                        self._wake.wait(timeout=min(waiting, 0.5))
+                        continue
                     t = self._now()
                     request = self.manoeuvre.next_request(t)
                     if request is not None:
@@ -470,6 +492,7 @@ class PlannerNode(Node):
                     "solve_time_s": elapsed,
                     "ok": result is not None,
                 }
+                self._start_clock()
                 if result is None:
                     self.manoeuvre.fail(request, error or "unknown")
                     self.get_logger().warning(
@@ -482,6 +505,12 @@ class PlannerNode(Node):
                         self._solve_times[request.id] = elapsed
                         self._last_solve["min_clearance"] = result.certificate.min_clearance
                         self._last_solve["certified"] = result.certificate.certified
+
+    def _startup_wait(self) -> float:
+        """Seconds the first plan still waits for the first ``obstacles`` message (``obstacle_wait``)."""
+        if self._clock_started or self._obstacles_seen:
+            return 0.0
+        return self._created + self.config.obstacle_wait - time.monotonic()
 
     # ------------------------------------------------------------------ outputs
 
@@ -656,6 +685,12 @@ class PlannerNode(Node):
                 "refused_total": self._refusals.total,
                 "last_refusal": self._refusals.last_reason,
             }
+            if m.terminal_state is not None and m.target is not None:
+                q_end, X_end = m.terminal_state
+                values["terminal_center_error"] = float(np.linalg.norm(q_end - m.target.center))
+                values["terminal_configuration_error"] = float(
+                    np.linalg.norm(configuration_from_shape(X_end) - m.target.configuration)
+                )
             if command is not None:
                 values["center"] = " ".join(f"{v:.6g}" for v in command.q)
             for kind in ("frame", "geometry", "action", "obstacles", "target", "poses", "policy"):
