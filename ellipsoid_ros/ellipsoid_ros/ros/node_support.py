@@ -419,10 +419,11 @@ def _is_context_shutdown_error(exc: BaseException) -> bool:
 def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None, name: str = "") -> int:
     """Initialise rclpy, build the node, spin it; return the exit code.
 
-    0 after Ctrl-C, SIGTERM or an external shutdown; 2 after a bad parameter or
-    scenario (one error line naming it); the node is always destroyed and rclpy
-    shut down. Use as ``sys.exit(run_node(MyNode, args))`` or return its value
-    from ``main``.
+    0 after Ctrl-C, SIGTERM or an external shutdown; 2 when the node cannot be
+    built because of a bad parameter, scenario or geometry (``ParameterError``,
+    ``ScenarioError``, ``EllipsoidError``: one error line naming it) or bad
+    ``--ros-args``; the node is always destroyed and rclpy shut down. Use as
+    ``sys.exit(run_node(MyNode, args))`` or return its value from ``main``.
     """
     logger = rclpy.logging.get_logger(name or "ellipsoid_ros")
     try:
@@ -434,11 +435,12 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
     node: Node | None = None
     code = 0
     try:
-        node = node_factory()
+        try:
+            node = node_factory()
+        except (ParameterError, ScenarioError, EllipsoidError) as exc:
+            logger.error(f"cannot start: {exc}")
+            return EXIT_BAD_PARAMETER
         rclpy.spin(node)
-    except (ParameterError, ScenarioError) as exc:
-        logger.error(f"cannot start: {exc}")
-        code = EXIT_BAD_PARAMETER
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except Exception as exc:
