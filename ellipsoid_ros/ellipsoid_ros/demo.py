@@ -64,10 +64,19 @@ class NodeSpec:
         return args
 
 
+#: The parameter file of each executable, in ``config/``.
+PARAMS_FILES = {
+    "planner": "planner.yaml",
+    "formation_agent": "formation_agent.yaml",
+    "obstacle_publisher": "obstacles.yaml",
+    "recorder": "recorder.yaml",
+}
+
+
 def _params_file(executable: str) -> Path | None:
     from .ros.node_support import resolve_path
 
-    path = resolve_path(f"config/{executable}.yaml")
+    path = resolve_path(f"config/{PARAMS_FILES[executable]}")
     return path.resolve() if path.exists() else None
 
 

@@ -39,6 +39,6 @@ def generate_launch_description() -> LaunchDescription:
             ),
             node("planner", "planner.yaml"),
             node("formation_agent", "formation_agent.yaml"),
-            node("obstacle_publisher", "obstacle_publisher.yaml"),
+            node("obstacle_publisher", "obstacles.yaml"),
         ]
     )

@@ -258,7 +258,8 @@ class PlannerNode(Node):
         self._raw_obstacles: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
         self._obstacle_change_at: float | None = None  # monotonic time of the message that changed the set
         self._request_started: dict[int, float] = {}
-        self._solve_times: dict[int, float] = {}
+        self._solve_times: dict[int, float] = {}  # the solver's own time
+        self._replan_times: dict[int, float] = {}  # wall time of solve and certificate
         self._last_solve: dict[str, Any] = {}
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
         self._measured_at = -math.inf
@@ -494,15 +495,18 @@ class PlannerNode(Node):
                 }
                 self._start_clock()
                 if result is None:
+                    repeated = error == self.manoeuvre.stats.last_failure
                     self.manoeuvre.fail(request, error or "unknown")
-                    self.get_logger().warning(
-                        f"replan {request.id} failed, keeping the last good plan: {error}"
-                    )
+                    if not repeated:  # retries of the same failure are counted, not logged again
+                        self.get_logger().warning(
+                            f"replan {request.id} failed, keeping the last good plan: {error}"
+                        )
                 else:
                     accepted = self.manoeuvre.accept(request, result)
                     if accepted:
                         self._request_started[request.id] = change_at if change_at is not None else math.nan
-                        self._solve_times[request.id] = elapsed
+                        self._solve_times[request.id] = result.solve_time_s
+                        self._replan_times[request.id] = elapsed
                         self._last_solve["min_clearance"] = result.certificate.min_clearance
                         self._last_solve["certified"] = result.certificate.certified
 
@@ -667,6 +671,7 @@ class PlannerNode(Node):
                 "plan_reason": "+".join(plan.request.reasons) if plan is not None else "",
                 "plan_started_stamp": self._plan_started_stamp,
                 "solve_time_s": self._solve_times.get(plan.request.id, math.nan) if plan else math.nan,
+                "replan_time_s": self._replan_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "replan_latency_s": self._last_latency,
                 "min_clearance": plan.result.certificate.min_clearance if plan is not None else math.nan,
                 "certified": bool(plan.result.certificate.certified) if plan is not None else False,

@@ -1,0 +1,296 @@
+"""The planner as a real process (``ellipsoid run planner --params-file config/planner.yaml``).
+
+A probe in the test feeds ``obstacles`` and ``target`` and watches
+``container/setpoint`` and ``diagnostics``. Scenarios are written into the
+test's folder; the paper's values stretched to a 3 s horizon (``α = β = 9``
+keeps ``Γ T² / α`` of the paper's 1 s case, so the Riccati equation does not
+escape, MATH §4) give the manoeuvre time to be watched and replanned.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from visualization_msgs.msg import MarkerArray
+
+from ellipsoid_ros.core.ellipsoid import configuration_from_shape, signed_distance
+from ellipsoid_ros.core.manoeuvre import in_target_set
+from ellipsoid_ros.core.scenario import load_scenario
+from ellipsoid_ros.core.solve import solve
+from ellipsoid_ros.ros import conversions as conv
+
+pytestmark = pytest.mark.system
+
+PLANNER_YAML = "config/planner.yaml"
+ROCK_Q = [[0.09, 0.0], [0.0, 0.25]]
+
+
+def write_scenario(folder: Path, name: str = "stretched", target: bool = True, **changes: Any) -> Path:
+    data: dict[str, Any] = {
+        "name": name,
+        "dimension": 2,
+        "time": {"t0": 0.0, "t1": 3.0, "steps": 300},
+        "dynamics": {"A": [[0.0, 0.0], [0.0, 0.0]], "B": [[1.0, 0.0], [0.0, 1.0]]},
+        "initial": {"center": [0.0, 0.0], "shape": [[0.5, 0.0], [0.0, 0.5]]},
+        "target": {
+            "center": [4.0, 4.0],
+            "configuration": [[0.36, 0.0], [0.0, 0.16]],
+            "tolerance": {"center": 0.05, "configuration": 0.05},
+        },
+        "constraints": {"mu": 12.0, "nu": 5.0, "r_min": 0.2, "r_max": 0.7, "delta": 0.05},
+        "weights": {"alpha": 9.0, "beta": 9.0, "gamma_obstacle": 6.0, "lambda_center": 1000.0,
+                    "lambda_shape": 1000.0},
+        "method": "paper",
+        "integrator": "zoh",
+    }  # fmt: skip
+    if not target:
+        del data["target"]
+    data.update(changes)
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return path
+
+
+def obstacle_array(*obstacles: tuple[list[float], list[list[float]]], frame_id: str = "map") -> MarkerArray:
+    """A full set: DELETEALL, then one SPHERE per obstacle (ns 'test', ids 0, 1, …)."""
+    markers = [conv.delete_all_marker(frame_id)]
+    for i, (center, Q) in enumerate(obstacles):
+        markers.append(conv.marker_from_ellipsoid(np.array(center), np.array(Q), ns="test", id=i,
+                                                  frame_id=frame_id))  # fmt: skip
+    return MarkerArray(markers=markers)
+
+
+def planner_status(probe: Any) -> dict[str, str]:
+    """The key/values of the planner's latest diagnostics status ({} before the first)."""
+    for received in reversed(probe.received.get("diagnostics", [])):
+        for status in received.msg.status:
+            if status.name.endswith(": planner"):
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def decoded(setpoints: list[Any]) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
+    """(receive time, header stamp, q, X) of each setpoint."""
+    out = []
+    for r in setpoints:
+        q, X = conv.ellipsoid_from_pose_covariance(r.msg, 2, "map")
+        out.append((r.t, conv.seconds_from_stamp(r.msg.header.stamp), q, X))
+    return out
+
+
+def clearance(q: np.ndarray, X: np.ndarray, center: list[float], Q: list[list[float]]) -> float:
+    return signed_distance(q, configuration_from_shape(X), np.array(center), np.array(Q)).value
+
+
+@pytest.fixture
+def watch(probe: Any) -> Any:
+    probe.subscribe("container/setpoint", PoseWithCovarianceStamped)
+    probe.subscribe("diagnostics", DiagnosticArray)
+    return probe
+
+
+def test_setpoints_arrive_at_the_publish_rate(tmp_path: Path, start_node: Any, watch: Any) -> None:
+    scenario = write_scenario(tmp_path)
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario), "obstacle_wait": 0.0})
+    setpoints = watch.received["container/setpoint"]
+    watch.wait_for(lambda: len(setpoints) >= 5, 30.0, "the first setpoints")
+    first = len(setpoints)
+    watch.spin_for(2.0)  # a measuring window, not synchronisation
+    window = setpoints[first:]
+    times = np.array([r.t for r in window])
+    rate = (len(times) - 1) / (times[-1] - times[0])
+    median_period = float(np.median(np.diff(times)))
+    print(
+        f"setpoint rate {rate:.1f} Hz over {len(times)} messages, median period {median_period * 1e3:.1f} ms"
+    )
+    (tmp_path / "setpoint_rate.json").write_text(
+        json.dumps({"rate_hz": rate, "median_period_s": median_period})
+    )
+    assert 0.7 * 50.0 <= rate <= 1.1 * 50.0
+    assert median_period == pytest.approx(0.02, rel=0.25)
+    _, X = conv.ellipsoid_from_pose_covariance(window[-1].msg, 2, "map")  # each one is a container
+    assert np.linalg.det(X) > 0
+
+
+def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the_target_set(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    rock = ([2.0, 2.6], ROCK_Q)
+    scenario_path = write_scenario(tmp_path)
+    watch.publish("obstacles", obstacle_array(rock))  # latched: the planner gets it when it joins
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "obstacle_wait": 10.0})
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
+    status = planner_status(watch)
+    assert status["obstacles"] == "1" and status["plan_reason"] == "target"  # planned with the rock
+    states = decoded(watch.received["container/setpoint"])
+    clear = [clearance(q, X, *rock) for _, _, q, X in states]
+    print(
+        f"{len(states)} setpoints, smallest exact clearance {min(clear):.4f}, "
+        f"plan's {status['min_clearance']}"
+    )
+    assert min(clear) > 0.0
+    target = load_scenario(scenario_path).require_target()
+    *_, (_, _, q_end, X_end) = states
+    assert in_target_set(q_end, X_end, target)
+    assert status["reached_target"] == "true"
+    assert float(status["terminal_center_error"]) <= target.tolerance_center
+
+
+def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_replan(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    rock = ([2.9, 1.9], ROCK_Q)
+    scenario_path = write_scenario(tmp_path)
+    # Without the rock the plan runs through it: the replan is what keeps the container clear.
+    free = solve(load_scenario(scenario_path)).trajectory
+    assert min(clearance(q, X, *rock) for q, X in zip(free.q, free.X, strict=True)) < 0.0
+
+    watch.publish("obstacles", obstacle_array())  # an empty set: plan at once
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2})
+    setpoints = watch.received["container/setpoint"]
+
+    def moved() -> bool:
+        return bool(setpoints) and float(np.linalg.norm(decoded(setpoints[-1:])[0][2])) > 0.3
+
+    watch.wait_for(moved, 30.0, "the container under way")
+    first_plan = planner_status(watch).get("plan_id")
+    sent_at, sent_stamp = time.monotonic(), time.time()
+    watch.publish("obstacles", obstacle_array(rock))
+    added_at = len(setpoints)
+
+    def replanned() -> dict[str, str] | None:
+        s = planner_status(watch)
+        return s if s.get("plan_id") != first_plan and "obstacles" in s.get("plan_reason", "") else None
+
+    status = watch.wait_for(replanned, 10.0, "a replan for the rock")
+    started = float(status["plan_started_stamp"])
+    first_new = next(r for r in setpoints if conv.seconds_from_stamp(r.msg.header.stamp) >= started - 1e-6)
+    latency = {
+        "message_to_first_new_setpoint_s": first_new.t - sent_at,
+        "message_to_first_new_setpoint_by_stamps_s": started - sent_stamp,
+        "planner_replan_latency_s": float(status["replan_latency_s"]),
+        "solve_time_s": float(status["solve_time_s"]),
+    }
+    print("replan latency:", json.dumps(latency))
+    (tmp_path / "replan_latency.json").write_text(json.dumps(latency, indent=2))
+    assert all(math.isfinite(v) and v >= 0.0 for v in latency.values())
+
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 30.0, "the end of the manoeuvre")
+    after = decoded(setpoints[added_at:])
+    clear = [clearance(q, X, *rock) for _, _, q, X in after]
+    print(f"after the rock: {len(after)} setpoints, smallest exact clearance {min(clear):.4f}")
+    assert min(clear) > 0.0
+    assert planner_status(watch)["reached_target"] == "true"
+
+
+def _bad_markers() -> dict[str, tuple[str, MarkerArray]]:
+    good = conv.marker_from_ellipsoid(np.array([9.0, 9.0]), np.eye(2) * 0.04, ns="test", id=0, frame_id="map")
+
+    def variant(**changes: Any) -> MarkerArray:
+        m = conv.marker_from_ellipsoid(
+            np.array([9.0, -9.0]), np.eye(2) * 0.04, ns="test", id=1, frame_id="map"
+        )
+        for key, value in changes.items():
+            obj = m
+            *path, last = key.split("__")
+            for part in path:
+                obj = getattr(obj, part)
+            setattr(obj, last, value)
+        return MarkerArray(markers=[good, m])
+
+    return {
+        "nan centre": ("geometry", variant(pose__position__x=math.nan)),
+        "negative axis (not positive definite)": ("geometry", variant(scale__y=-0.2)),
+        "zero size": ("geometry", variant(scale__x=0.0, scale__y=0.0)),
+        "wrong frame": ("frame", variant(header__frame_id="odom")),
+        "unknown action": ("action", variant(action=7)),
+    }
+
+
+def _bad_targets() -> dict[str, PoseWithCovarianceStamped]:
+    def target(**changes: Any) -> PoseWithCovarianceStamped:
+        msg = conv.pose_covariance_from_ellipsoid(np.array([1.0, 1.0]), np.eye(2) * 0.2, "map")
+        for key, value in changes.items():
+            if key == "covariance":
+                msg.pose.covariance = value
+            elif key == "frame_id":
+                msg.header.frame_id = value
+            elif key == "x":
+                msg.pose.pose.position.x = value
+        return msg
+
+    not_pd = np.zeros(36)
+    not_pd[[0, 1, 6, 7]] = [0.1, 0.5, 0.5, 0.1]
+    return {
+        "zero covariance": target(covariance=np.zeros(36)),
+        "not positive definite": target(covariance=not_pd),
+        "nan centre": target(x=math.nan),
+        "wrong frame": target(frame_id="odom"),
+    }
+
+
+def test_bad_messages_of_each_kind_leave_the_planner_publishing(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    scenario_path = write_scenario(tmp_path, target=False)  # idle: the refused target must not start it
+    planner = start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path)})
+    watch.wait_for(lambda: planner_status(watch), 30.0, "planner diagnostics")
+    good = obstacle_array(([9.0, 9.0], np.eye(2) * 0.04))
+    watch.publish("obstacles", good)
+    watch.wait_for(lambda: planner_status(watch).get("obstacles") == "1", 10.0, "the good obstacle set")
+    refused = 0
+    for what, (kind, msg) in _bad_markers().items():
+        watch.publish("obstacles", msg)
+        refused += 1
+        watch.wait_for(
+            lambda n=refused: int(planner_status(watch).get("refused_total", "0")) >= n,
+            10.0,
+            f"refusal of {what}",
+        )
+        status = planner_status(watch)
+        assert status["obstacles"] == "1", f"{what} changed the obstacle set"
+        assert int(status[f"refused_{kind}"]) >= 1, what
+    for what, msg in _bad_targets().items():
+        watch.publish("target", msg)
+        refused += 1
+        watch.wait_for(
+            lambda n=refused: int(planner_status(watch).get("refused_total", "0")) >= n,
+            10.0,
+            f"refusal of {what}",
+        )
+        assert planner_status(watch)["phase"] == "idle", f"{what} was taken as a target"
+    assert int(planner_status(watch)["refused_target"]) == len(_bad_targets())
+    setpoints = watch.received["container/setpoint"]
+    before = len(setpoints)
+    watch.wait_for(lambda: len(setpoints) >= before + 20, 5.0, "setpoints after the bad messages")
+    assert planner.running
+    # One line per kind at most every few seconds, not one per message.
+    assert planner.log().count("refused:") <= 6
+
+    # A bad parameter value is refused with a reason that names it; the node keeps its value.
+    (result,) = watch.set_parameters("ellipsoid_planner", {"publish_rate": -5.0})
+    assert not result.successful and "publish_rate" in result.reason
+    (result,) = watch.set_parameters("ellipsoid_planner", {"constraints.r_min": 5.0})
+    assert not result.successful and "r_min" in result.reason
+    (result,) = watch.set_parameters("ellipsoid_planner", {"replan_period": 0.3})
+    assert result.successful
+    assert planner.running
+
+
+def test_a_bad_parameter_at_start_up_is_refused_with_its_name(tmp_path: Path, start_node: Any) -> None:
+    scenario_path = write_scenario(tmp_path)
+    planner = start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "horizon": -1.0})
+    assert planner.wait_exit(30.0) == 2
+    assert "horizon" in planner.log()
+    missing = start_node("planner", PLANNER_YAML, {"scenario": str(tmp_path / "nope.yaml")})
+    assert missing.wait_exit(30.0) == 2
+    assert "nope.yaml" in missing.log()
