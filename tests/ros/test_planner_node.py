@@ -1,0 +1,133 @@
+"""The planner node in-process: parameter validation, and callbacks fed directly (no other process)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from visualization_msgs.msg import MarkerArray
+
+from ellipsoid_ros.core.errors import ParameterError
+from ellipsoid_ros.core.manoeuvre import same_obstacles
+from ellipsoid_ros.core.scenario import load_scenario
+from ellipsoid_ros.ros import conversions as conv
+from ellipsoid_ros.ros.planner import PlannerNode, build_config, default_values
+
+SCENARIO = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "paper_obstacle.yaml"
+
+
+def values(**changes: Any) -> dict[str, Any]:
+    v = {"scenario": str(SCENARIO), **default_values(load_scenario(SCENARIO))}
+    v.update(changes)
+    return v
+
+
+def test_defaults_come_from_the_scenario_file() -> None:
+    config = build_config(values())
+    scenario = load_scenario(SCENARIO)
+    assert config.horizon == pytest.approx(scenario.t1 - scenario.t0)
+    assert config.step == pytest.approx(scenario.h)
+    assert config.base.weights == scenario.weights
+    assert config.base.constraints == scenario.constraints
+    assert config.method == "paper" and config.publish_rate == 50.0
+
+
+def test_overrides_replace_single_fields() -> None:
+    config = build_config(values(**{"weights.alpha": 4.0, "constraints.delta": 0.1, "horizon": 5}))
+    assert config.base.weights.alpha == 4.0 and config.base.weights.beta == 1.0
+    assert config.base.constraints.delta == 0.1 and config.horizon == 5.0
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("publish_rate", 0.0),
+        ("publish_rate", "fast"),
+        ("horizon", math.nan),
+        ("weights.alpha", -1.0),
+        ("weights.gamma_obstacle", -0.1),
+        ("constraints.r_min", 0.9),  # above r_max 0.7
+        ("method", "magic"),
+        ("integrator", "leapfrog"),
+        ("frame_id", ""),
+        ("use_feedback", "yes"),
+        ("layout", [0.1, 0.2, 0.3]),  # not 2 per member
+        ("tube_markers", -1),
+        ("scenario", "/no/such/scenario.yaml"),
+    ],
+)
+def test_a_bad_value_is_refused_with_its_name(name: str, value: Any) -> None:
+    with pytest.raises(ParameterError, match=name.split(".")[-1]):
+        build_config(values(**{name: value}))
+
+
+def test_feedback_needs_a_layout_of_at_least_n_plus_one_members() -> None:
+    with pytest.raises(ParameterError, match="layout"):
+        build_config(values(use_feedback=True, layout=[0.5, 0.0, -0.5, 0.0]))
+    config = build_config(values(use_feedback=True, layout=[0.5, 0.0, -0.5, 0.0, 0.0, 0.5]))
+    assert config.use_feedback and len(config.layout) == 6
+
+
+@pytest.fixture
+def node() -> Iterator[PlannerNode]:
+    context = rclpy.context.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    planner = PlannerNode(
+        context=context,
+        parameter_overrides=[
+            Parameter("scenario", value=str(SCENARIO)),
+            Parameter("obstacle_wait", value=30.0),  # keep the solver idle: only the callbacks are tested
+        ],
+    )
+    try:
+        yield planner
+    finally:
+        planner.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_bad_marker_array_is_refused_whole_and_counted(node: PlannerNode) -> None:
+    good = conv.marker_from_ellipsoid(
+        np.array([2.0, 2.6]), np.diag([0.09, 0.25]), ns="o", id=0, frame_id="map"
+    )
+    node._on_obstacles(MarkerArray(markers=[conv.delete_all_marker("map"), good]))
+    assert node.diagnostics_values()["obstacles"] == 1
+    bad = conv.marker_from_ellipsoid(np.array([1.0, 1.0]), np.eye(2) * 0.1, ns="o", id=1, frame_id="map")
+    bad.scale.x = math.nan
+    node._on_obstacles(MarkerArray(markers=[conv.delete_all_marker("map"), bad]))
+    values = node.diagnostics_values()
+    assert values["obstacles"] == 1  # the last good set is kept
+    assert values["refused_geometry"] == 1 and values["refused_total"] == 1
+    assert "scale" in values["last_refusal"]
+
+
+def test_a_set_sent_again_through_a_marker_round_trip_is_not_a_change(node: PlannerNode) -> None:
+    marker = conv.marker_from_ellipsoid(
+        np.array([2.0, 2.6]), np.diag([0.09, 0.25]), ns="o", id=0, frame_id="map"
+    )
+    node._on_obstacles(MarkerArray(markers=[conv.delete_all_marker("map"), marker]))
+    first = dict(node.manoeuvre.obstacles)
+    center, Q = node._raw_obstacles[("o", 0)]
+    again = conv.marker_from_ellipsoid(center, Q, ns="o", id=0, frame_id="map")
+    node._on_obstacles(MarkerArray(markers=[conv.delete_all_marker("map"), again]))
+    assert same_obstacles(first, node.manoeuvre.obstacles, node.config.geometry_tolerance)
+    moved = conv.marker_from_ellipsoid(center + 0.01, Q, ns="o", id=0, frame_id="map")
+    node._on_obstacles(MarkerArray(markers=[conv.delete_all_marker("map"), moved]))
+    assert not same_obstacles(first, node.manoeuvre.obstacles, node.config.geometry_tolerance)
+
+
+def test_diagnostics_keys(node: PlannerNode) -> None:
+    values = node.diagnostics_values()
+    for key in (
+        "phase", "method", "t", "t_final", "plan_id", "plan_started_stamp", "solve_time_s", "replan_time_s",
+        "replan_latency_s", "min_clearance", "certified", "reached_target", "obstacles", "replans",
+        "replans_failed", "last_failure", "refused_total", "last_refusal",
+    ):  # fmt: skip
+        assert key in values, key
+    assert values["phase"] == "planning"  # the scenario has a target; the first plan waits for obstacles
