@@ -541,7 +541,8 @@ def _sweep_continuous(data: _Data, integrator: str) -> _Sweep:
         closed = A[None, None] - Gw[None] @ P
     finite_rows = np.all(np.isfinite(Z), axis=(-1, -2)) & np.all(np.isfinite(c), axis=-1)[:, None]
     # The continuous analogue of the stage Hessian (MATH §5b): w I + h Bᵀ P_k B ≻ 0 on the grid.
-    Hc = data.w[:, None, None] * np.eye(data.m) + h * (B.T[None, None] @ P[:N] @ B[None, None])
+    with np.errstate(all="ignore"):
+        Hc = data.w[:, None, None] * np.eye(data.m) + h * (B.T[None, None] @ P[:N] @ B[None, None])
     fail = _first_failure(Hc, data.w, finite_rows[:N])
     norms = np.linalg.norm(np.where(np.isfinite(closed), closed, 0.0), ord=2, axis=(-2, -1))
     if fail is None:
