@@ -51,13 +51,15 @@ def ellipsoid_command() -> list[str]:
 
 
 def format_parameter(value: Any) -> str:
-    """A ``-p name:=value`` value in ROS argument syntax (bools lower case, lists in brackets)."""
+    """A ``-p name:=value`` value in ROS argument syntax (YAML: bools lower case, strings quoted)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(format_parameter(v) for v in value) + "]"
+    if isinstance(value, str):  # rcl reads the value as YAML: quote so '' or 'true' stay strings
+        return "'" + value.replace("'", "''") + "'"
     return str(value)
 
 
