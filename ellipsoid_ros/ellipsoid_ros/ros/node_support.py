@@ -145,6 +145,7 @@ def non_empty(v: Any) -> str | None:
 
 
 _KINDS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+_KINDS_PLURAL = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ class ParameterSpec:
         if kind is list:
             element = self.list_of or float
             if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
-                raise bad(f"expected a list of {element.__name__}, got {value!r}")
+                raise bad(f"expected a list of {_KINDS_PLURAL[element]}, got {value!r}")
             items = list(value)
             out = []
             for item in items:
@@ -199,7 +200,7 @@ class ParameterSpec:
     def _coerce_scalar(
         self, kind: type, value: Any, bad: Callable[[str], ParameterError], in_list: bool = False
     ) -> Any:
-        what = f"a list of {_KINDS[kind]}s" if in_list else _KINDS[kind]
+        what = f"a list of {_KINDS_PLURAL[kind]}" if in_list else _KINDS[kind]
         if kind is bool:
             if isinstance(value, bool):
                 return value
