@@ -91,8 +91,9 @@ def demo_nodes(scenario_path: Path, method: str | None, run_dir: Path, record: s
         NodeSpec("formation_agent", _params_file("formation_agent"), {"scenario": scenario}),
         NodeSpec("obstacle_publisher", _params_file("obstacle_publisher"), {"scenario": scenario}),
     ]
-    # Recording: the recorder node (ros/recorder.py) joins this list here, writing into
-    # `run_dir` (runs/<timestamp>/ by default, or the --record folder `record`).
+    # Recording: the run folder is the rosbag2 folder (metadata.yaml + <folder>_0.mcap beside
+    # logs/ and figures/). The recorder starts first and stops last, so it sees the whole run.
+    nodes.insert(0, NodeSpec("recorder", _params_file("recorder"), {"output": str(run_dir.resolve())}))
     return nodes
 
 
@@ -485,4 +486,8 @@ def run_demo(
     if observation.q:
         figures = write_demo_figures(run_dir / "figures", observation, scenario)
         print(f"  figures:               {len(figures)} in {run_dir / 'figures'}")
+    if (run_dir / "metadata.yaml").is_file():
+        print(f"  recording:             {run_dir} (ellipsoid info|plot|replay {run_dir})")
+    else:
+        print(f"  recording:             none written in {run_dir} (see {run_dir / 'logs' / 'recorder.log'})")
     return EXIT_OK if ended and summary.reached_target else EXIT_FAILED

@@ -309,7 +309,7 @@ def test_bad_recordings_are_refused_with_one_line(tmp_path: Path) -> None:
     write_sample(folder)
     with BagReader(folder) as bag, pytest.raises(RecordingError, match="topic /nope is not in"):
         bag.check_topics(["/nope"])
-    with pytest.raises(RecordingError, match="exists already and is not empty"):
+    with pytest.raises(RecordingError, match="holds a recording already"):
         BagWriter(folder)
     cut = tmp_path / "cut"
     shutil.copytree(folder, cut)

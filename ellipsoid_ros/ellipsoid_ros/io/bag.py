@@ -269,7 +269,8 @@ class BagWriter:
     Parameters
     ----------
     folder : path
-        The bag folder; created, and refused if it exists and is not empty (as rosbag2 does).
+        The bag folder; created if missing, refused if it holds a recording already (other
+        files, such as logs and figures of the same run, may share it).
     chunk_size : int
         Bytes of messages after which a chunk is closed and flushed to the OS.
     flush_period : float
@@ -300,8 +301,12 @@ class BagWriter:
             raise RecordingError(f"flush_period: expected a positive number of seconds, got {flush_period}")
         self.folder = Path(folder)
         if mcap_path is None:
-            if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
-                raise RecordingError(f"{self.folder}: recording folder exists already and is not empty")
+            if self.folder.exists() and not self.folder.is_dir():
+                raise RecordingError(f"{self.folder}: exists and is not a folder")
+            if self.folder.is_dir() and any(
+                c.name == "metadata.yaml" or _MCAP_FILE.match(c.name) for c in self.folder.iterdir()
+            ):
+                raise RecordingError(f"{self.folder}: holds a recording already (metadata.yaml or *_N.mcap)")
             self.folder.mkdir(parents=True, exist_ok=True)
             self.mcap_path = self.folder / bag_file_name(self.folder)
         else:

@@ -62,8 +62,13 @@ def format_summary(run: RunData, summary: RunSummary) -> list[str]:
     if summary.reached_target is None:
         why = "no target recorded" if run.target is None else "no setpoints"
         lines.append(f"  reached target: unknown ({why})")
+    elif run.target is None:
+        lines.append(
+            f"  reached target: {'yes' if summary.reached_target else 'no'} (as the planner reported in "
+            f"its diagnostics, no target topic recorded; centre error {summary.center_error:.4f}, "
+            f"configuration error {summary.configuration_error:.4f})"
+        )
     else:
-        assert run.target is not None
         lines.append(
             f"  reached target: {'yes' if summary.reached_target else 'no'} "
             f"(final centre error {summary.center_error:.4f}, tolerance {DEFAULT_TOLERANCE_CENTER:g}; "

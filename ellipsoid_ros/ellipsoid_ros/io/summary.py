@@ -140,6 +140,7 @@ class RunData:
     obstacle_states: list[tuple[float, dict[str, tuple[FloatArray, FloatArray]]]]
     members: tuple[FloatArray, FloatArray] | None
     members_topic: str | None
+    planner_report: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,7 @@ class RunSummary:
     members: int
     min_separation: float
     min_separation_time: float
+    target_source: str = ""
 
 
 def topic_stats(reader: BagReader) -> list[TopicStats]:
@@ -263,7 +265,21 @@ def extract_run(reader: BagReader) -> RunData:
             if members is not None:
                 members_topic = topic
                 break
-    return RunData(n, t, q, Q, target, tracks, states, members, members_topic)
+    report: dict[str, str] = {}
+    diagnostics_topic = _find(reader, "diagnostics")
+    if diagnostics_topic:
+        for _, msg in reader.decoded([diagnostics_topic]):
+            for status in msg.status:
+                if "planner" in str(status.name):
+                    report = {str(kv.key): str(kv.value) for kv in status.values}
+    return RunData(n, t, q, Q, target, tracks, states, members, members_topic, report)
+
+
+def _number(text: str | None) -> float:
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
 
 
 def _state_at(states: list[tuple[float, dict[str, Any]]], times: FloatArray) -> list[int]:
@@ -287,10 +303,19 @@ def summarize_run(
     final = run.q[-1] if T else None
     reached: bool | None = None
     center_error = configuration_error = math.nan
+    source = ""
     if T and run.target is not None:
         center_error = float(np.linalg.norm(run.q[-1] - run.target[0]))
         configuration_error = float(np.linalg.norm(run.Q[-1] - run.target[1]))
         reached = center_error <= tolerance_center and configuration_error <= tolerance_configuration
+        source = "target topic"
+    elif "reached_target" in run.planner_report:
+        # no target on the wire (the planner took it from its scenario): its own last word
+        report = run.planner_report
+        reached = report["reached_target"] == "true"
+        center_error = _number(report.get("terminal_center_error"))
+        configuration_error = _number(report.get("terminal_configuration_error"))
+        source = "planner diagnostics"
 
     best, best_t, best_name = math.inf, math.nan, ""
     if T and run.obstacle_states:
@@ -330,6 +355,7 @@ def summarize_run(
         members=count,
         min_separation=separation,
         min_separation_time=separation_t,
+        target_source=source,
     )
 
 

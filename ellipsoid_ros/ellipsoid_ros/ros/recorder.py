@@ -17,6 +17,7 @@ The file is written by :class:`~ellipsoid_ros.io.bag.BagWriter`; it is closed (a
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -88,7 +89,7 @@ SPECS = [
     ParameterSpec(
         "output",
         "",
-        "recording folder (must not exist or be empty); empty: runs/<UTC timestamp>",
+        "recording folder (must not hold a recording yet); empty: runs/<UTC timestamp>",
         read_only=True,
     ),
     ParameterSpec(
@@ -186,7 +187,12 @@ class Recorder(Node):
         """Close the recording (summary, footer, ``metadata.yaml``) before the node goes."""
         try:
             self.bag.close()
-            self.get_logger().info(f"recorded {self.bag.message_count} messages to {self.bag.folder}")
+            # after SIGINT/SIGTERM the context is gone and rosout with it: say it on stderr
+            print(
+                f"[ellipsoid_recorder] recorded {self.bag.message_count} messages to {self.bag.folder}",
+                file=sys.stderr,
+                flush=True,
+            )
         finally:
             super().destroy_node()
 
@@ -197,6 +203,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    import sys
-
     sys.exit(main())
