@@ -115,7 +115,7 @@ def test_definition_is_the_rosbag2_concatenation() -> None:
         "MSG: builtin_interfaces/Time",
     ]
     assert parts[5] == "MSG: std_msgs/Header\n" + find_msg_file("std_msgs/msg/Header").read_text()
-    with pytest.raises(RecordingError, match="no .msg definition"):
+    with pytest.raises(RecordingError, match=r"no \.msg definition"):
         definition_text("geometry_msgs/msg/NoSuchType")
 
 
@@ -269,7 +269,7 @@ def test_a_file_cut_mid_chunk_is_recovered_up_to_its_last_whole_chunk(tmp_path: 
     (crashed / "crashed_0.mcap").write_bytes(
         data[: cut_chunk.chunk_start_offset + cut_chunk.chunk_length // 2]
     )
-    with pytest.raises(RecordingError, match="truncated.*ellipsoid reindex"):
+    with pytest.raises(RecordingError, match=r"truncated.*ellipsoid reindex"):
         BagReader(crashed)
     scan = ScanResult()
     with open(crashed / "crashed_0.mcap", "rb") as stream:
