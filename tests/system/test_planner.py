@@ -130,7 +130,8 @@ def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the
     start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "obstacle_wait": 10.0})
     watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
     status = planner_status(watch)
-    assert status["obstacles"] == "1" and status["plan_reason"] == "target"  # planned with the rock
+    # The first plan, for the target, already had the rock (the obstacle_wait at start-up).
+    assert status["obstacles"] == "1" and status["plan_id"] == "0" and "target" in status["plan_reason"]
     states = decoded(watch.received["container/setpoint"])
     clear = [clearance(q, X, *rock) for _, _, q, X in states]
     print(
@@ -155,7 +156,9 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
     assert min(clearance(q, X, *rock) for q, X in zip(free.q, free.X, strict=True)) < 0.0
 
     watch.publish("obstacles", obstacle_array())  # an empty set: plan at once
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2})
+    start_node(
+        "planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2, "obstacle_wait": 0.0}
+    )
     setpoints = watch.received["container/setpoint"]
 
     def moved() -> bool:
@@ -173,7 +176,13 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
 
     status = watch.wait_for(replanned, 10.0, "a replan for the rock")
     started = float(status["plan_started_stamp"])
-    first_new = next(r for r in setpoints if conv.seconds_from_stamp(r.msg.header.stamp) >= started - 1e-6)
+
+    def first_of_new_plan() -> Any:
+        return next(
+            (r for r in setpoints if conv.seconds_from_stamp(r.msg.header.stamp) >= started - 1e-6), None
+        )
+
+    first_new = watch.wait_for(first_of_new_plan, 5.0, "the first setpoint of the new plan")
     latency = {
         "message_to_first_new_setpoint_s": first_new.t - sent_at,
         "message_to_first_new_setpoint_by_stamps_s": started - sent_stamp,

@@ -522,13 +522,16 @@ class PlannerNode(Node):
         t = self._now()
         config = self.config
         with self._lock:
-            measured = None
+            measured, age = None, 0.0
             if config.use_feedback and self._measured is not None:
-                if time.monotonic() - self._measured_at <= config.feedback_timeout:
+                age = time.monotonic() - self._measured_at
+                if age <= config.feedback_timeout:
                     measured = self._measured
             lookahead = config.setpoint_lookahead
-            if config.use_feedback:
-                lookahead = max(lookahead, 1.0 / config.publish_rate)
+            if measured is not None:
+                # The estimate is `age` old and the members need a goal ahead of where they are:
+                # predict from it over its age and one period (at least).
+                lookahead = max(lookahead, 1.0 / config.publish_rate) + age
             try:
                 command = self.manoeuvre.tick(t, measured, lookahead)
             except Exception as exc:  # a policy that cannot evaluate must not stop the setpoints
@@ -669,7 +672,8 @@ class PlannerNode(Node):
                 "t_final": m.t_final if m.t_final is not None else float("nan"),
                 "plan_id": plan.request.id if plan is not None else -1,
                 "plan_reason": "+".join(plan.request.reasons) if plan is not None else "",
-                "plan_started_stamp": self._plan_started_stamp,
+                # Seconds since the epoch of the first setpoint of the plan (full precision, as text).
+                "plan_started_stamp": f"{self._plan_started_stamp:.6f}",
                 "solve_time_s": self._solve_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "replan_time_s": self._replan_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "replan_latency_s": self._last_latency,
