@@ -6,7 +6,7 @@ STAMP := $(VENV)/.setup-stamp
 BENCH_STAMP := $(VENV)/.bench-stamp
 SRC := ellipsoid_ros/ellipsoid_ros
 
-.PHONY: setup test lint unit system demo bench colcon clean
+.PHONY: setup test lint unit system demo bench figures colcon clean
 
 setup: $(STAMP)
 
@@ -38,6 +38,12 @@ demo: $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(PY) bench/run_all.py
+
+# The README's figures: the paper's two cases and the 3-D example, solved and drawn.
+figures: $(STAMP)
+	for s in paper_no_obstacle paper_obstacle example_3d; do \
+	  $(VENV)/bin/ellipsoid solve config/scenarios/$$s.yaml --out docs/figures/$$s || exit 1; \
+	done
 
 colcon: $(STAMP)
 	cd ros2_ws && ../$(VENV)/bin/colcon build 
