@@ -71,7 +71,9 @@ def test_install_tree_has_what_ros2_run_needs(install_base: Path) -> None:
 
 
 def test_installed_tree_is_the_one_imported(install_base: Path) -> None:
-    result = _sourced(install_base, f"'{sys.executable}' -c 'import ellipsoid_ros; print(ellipsoid_ros.__file__)'")
+    result = _sourced(
+        install_base, f"'{sys.executable}' -c 'import ellipsoid_ros; print(ellipsoid_ros.__file__)'"
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().startswith(str(install_base)), result.stdout
 

@@ -6,7 +6,7 @@
 # with A = 0, B = I, alpha = 1 the Riccati equation escapes for gamma >= (pi / 1)^2 ~ 9.87
 # on this horizon, so gamma stays below that.
 name: paper_no_obstacle
-description: the same container and obstacle without the obstacle term (gamma = 0): the tube crosses the obstacle
+description: "the same container and obstacle without the obstacle term (gamma = 0), so the tube crosses the obstacle"
 dimension: 2
 time: {t0: 0.0, t1: 1.0, steps: 100}
 dynamics: {A: [[0, 0], [0, 0]], B: [[1, 0], [0, 1]]}

@@ -86,14 +86,19 @@ def test_out_folder_tables_match_the_solution(tmp_path: Path, capsys: pytest.Cap
 @pytest.mark.parametrize(
     ("change", "field"),
     [
-        (lambda d: d["obstacles"][0].update(configuration=[[1, 2], [2, 1]]), "obstacles[0] ('rock').configuration"),
+        (
+            lambda d: d["obstacles"][0].update(configuration=[[1, 2], [2, 1]]),
+            "obstacles[0] ('rock').configuration",
+        ),
         (lambda d: d["initial"].update(center=[0, 0, 0]), "initial.center"),
         (lambda d: d["weights"].update(alpha=-1), "weights.alpha"),
         (lambda d: d.pop("time"), "time"),
         (lambda d: d["target"].update(center=[float("nan"), 0]), "target.center"),
     ],
 )
-def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], change, field) -> None:
+def test_bad_input_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], change, field
+) -> None:
     data = _paper_dict()
     change(data)
     assert run_solve(str(_write(tmp_path, data))) == 2
@@ -121,17 +126,32 @@ def test_riccati_escape_exits_3_naming_the_weight(tmp_path: Path, capsys: pytest
     assert len(err) == 1 and "gamma" in err[0], err
 
 
-def test_coarse_euler_warns_and_names_the_fix(capsys: pytest.CaptureFixture[str]) -> None:
-    assert run_solve(str(SCENARIOS / "paper_no_obstacle.yaml"), integrator="euler", as_json=True) == 0
+def test_coarse_euler_warns_and_names_the_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # MATH §5a: lambda = 100, alpha = 1, h = 0.01, Euler's first reverse step sends P to 0.
+    data = yaml.safe_load((SCENARIOS / "paper_no_obstacle.yaml").read_text(encoding="utf-8"))
+    data["weights"].update(lambda_center=100.0, lambda_shape=100.0)
+    assert run_solve(str(_write(tmp_path, data)), integrator="euler", as_json=True) == 0
     err = capsys.readouterr().err
     assert "warning" in err and ("zoh" in err or "rk4" in err), err
+
+
+def test_diverging_euler_is_no_solution_and_names_the_fix(capsys: pytest.CaptureFixture[str]) -> None:
+    # With lambda = 1000 the explicit Euler sweep oscillates and blows up: reported, never returned.
+    assert run_solve(str(SCENARIOS / "paper_no_obstacle.yaml"), integrator="euler", as_json=True) == 3
+    captured = capsys.readouterr()
+    assert "{" not in captured.out
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "zoh" in err[0] and "rk4" in err[0], err
 
 
 def test_command_line_has_no_traceback_on_bad_input(tmp_path: Path) -> None:
     data = _paper_dict()
     data["dynamics"]["B"] = [[1, 0, 0]]
     result = subprocess.run(
-        [str(ELLIPSOID), "solve", str(_write(tmp_path, data)), "--json"], capture_output=True, text=True, timeout=60
+        [str(ELLIPSOID), "solve", str(_write(tmp_path, data)), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
