@@ -47,7 +47,7 @@ def statuses(msg: DiagnosticArray) -> dict[str, tuple[bytes, str, dict[str, str]
 def last_status(probe: Probe, suffix: str) -> tuple[bytes, str, dict[str, str]] | None:
     for msg in reversed(probe.messages("diagnostics")):
         for name, status in statuses(msg).items():
-            if name.endswith(suffix):
+            if name.endswith(suffix):  # "formation_agent: setpoint", or just ": setpoint"
                 return status
     return None
 
@@ -250,3 +250,49 @@ def test_bad_parameters_refuse_to_start(start_node, tmp_path: Path) -> None:
         process.wait_for_log(pattern, timeout=1)
         error_lines = [line for line in process.log().splitlines() if "ERROR" in line]
         assert len(error_lines) == 1 and "Traceback" not in process.log(), process.log()
+
+
+def test_with_the_real_planner_killing_it_makes_the_agent_hold_and_a_restart_recovers(
+    start_node, probe: Probe
+) -> None:
+    setpoints = probe.subscribe("container/setpoint", PoseWithCovarianceStamped)
+    goals = probe.subscribe("formation/goals", PoseArray)
+    probe.subscribe("diagnostics", DiagnosticArray)
+    agent = start_node("formation_agent", PARAMS, {"setpoint_timeout": 0.5, "diagnostics_rate": 5.0})
+    planner = start_node("planner", CONFIG / "planner.yaml", label="planner_first")
+    agent.wait_for_log("formation_agent ready")
+    probe.wait_for(
+        lambda: len(setpoints) >= 20 and len(goals) >= 20, 30, "setpoints and goals from the planner"
+    )
+
+    def following(since: int) -> bool:
+        """Every goal set after index ``since`` lies, with its spheres, in a container the planner sent."""
+        containers = [cv.ellipsoid_from_pose_covariance(r.msg, 2, "map") for r in setpoints[-300:]]
+        sets = [cv.points_from_pose_array(r.msg, 2, "map") for r in goals[since:]]
+        return all(any(balls_inside(g, q, X, RHO) for q, X in containers) for g in sets)
+
+    assert following(len(goals) - 10)
+    planner.kill()  # SIGKILL: no goodbye
+    probe.wait_for(
+        lambda: (s := last_status(probe, "formation_agent: setpoint")) and s[2]["holding"] == "true",
+        10,
+        "hold",
+    )
+    agent.wait_for_log("holding the last goals")
+    held = cv.points_from_pose_array(goals[-1].msg, 2)
+    n = len(goals)
+    probe.wait_for(lambda: len(goals) >= n + 5, 5, "goals while holding")
+    np.testing.assert_array_equal(cv.points_from_pose_array(goals[-1].msg, 2), held)
+
+    n_setpoints = len(setpoints)
+    start_node("planner", CONFIG / "planner.yaml", label="planner_again")
+    probe.wait_for(
+        lambda: (s := last_status(probe, "formation_agent: setpoint")) and s[2]["holding"] == "false",
+        30,
+        "resume",
+    )
+    probe.wait_for(lambda: len(setpoints) >= n_setpoints + 20, 10, "setpoints from the new planner")
+    n = len(goals)
+    probe.wait_for(lambda: len(goals) >= n + 10, 5, "goals after the restart")
+    assert following(n)
+    assert agent.running

@@ -89,11 +89,11 @@ def test_late_joiner_gets_the_full_set_and_moving_obstacles_move(
         drifter.append(obstacles[2][0])
     velocity = (drifter[-1] - drifter[0]) / (stamps[-1] - stamps[0])
     np.testing.assert_allclose(velocity, [0.5, -0.25], atol=5e-3)
+    # the first set is at t = t0 and every set is stamped with the instant it shows
     first = cv.seconds_from_stamp(late[0].msg.markers[3].header.stamp)
-    elapsed = stamps[-1] - first  # the first set is at t ≈ t0
-    np.testing.assert_allclose(
-        drifter[-1], np.array([0.0, -2.0]) + elapsed * np.array([0.5, -0.25]), atol=0.02
-    )
+    np.testing.assert_allclose(check_full_set(late[0].msg)[2][0], [0.0, -2.0], atol=1e-12)
+    for stamp, center in zip(stamps, drifter, strict=True):
+        np.testing.assert_allclose(center, [0.0, -2.0] + (stamp - first) * np.array([0.5, -0.25]), atol=1e-6)
 
 
 def test_set_parameters_refused_with_reason(start_node, tmp_path: Path, probe: Probe) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.time import Time
 from visualization_msgs.msg import MarkerArray
 
 from ..core.errors import ScenarioError
@@ -54,11 +55,10 @@ class ObstaclePublisher(Node):
             raise ScenarioError(f"parameter 'scenario': {exc}") from None
         conv.check_dimension(self.scenario.dimension)  # markers carry 2-D or 3-D ellipsoids
         self.frame_id: str = self.params["frame_id"] or self.scenario.frame_id
-        self.start = self.get_clock().now()
         self.sets_published = 0
         self.publisher = self.create_publisher(MarkerArray, "obstacles", qos_for("obstacles"))
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", qos_for("diagnostics"))
-        self.timer = self.create_timer(1.0 / self.params["publish_rate"], self.publish_set)
+        self.timer = self.create_timer(1.0 / self.params["publish_rate"], lambda: self.publish_set())
         self.diagnostics_timer = self.create_timer(
             1.0 / self.params["diagnostics_rate"], self._publish_diagnostics
         )
@@ -67,20 +67,26 @@ class ObstaclePublisher(Node):
             f"obstacle_publisher ready: {len(self.scenario.obstacles)} obstacles ({moving} moving) "
             f"from {path}, frame '{self.frame_id}'"
         )
-        self.publish_set()
+        # t = t0 at the first set, which is stamped with this same instant
+        self.start = self.get_clock().now()
+        self.publish_set(self.start)
 
     def elapsed(self) -> float:
-        """Seconds since the node started (the node clock, so ``use_sim_time`` works)."""
+        """Seconds since the first set (the node clock, so ``use_sim_time`` works)."""
         return float((self.get_clock().now() - self.start).nanoseconds) * 1e-9
 
-    def markers(self) -> MarkerArray:
-        """The full set at the current time: DELETEALL, then one SPHERE per obstacle."""
+    def markers(self, now: Time | None = None) -> MarkerArray:
+        """The full set at ``now`` (default: the node clock's now): DELETEALL, then one SPHERE per obstacle.
+
+        Every marker is stamped ``now`` and a moving obstacle is at ``q_b + (now − start)·v``.
+        """
         p = self.params
-        now = self.get_clock().now().to_msg()
-        t = self.scenario.t0 + self.elapsed()
+        now = self.get_clock().now() if now is None else now
+        t = self.scenario.t0 + float((now - self.start).nanoseconds) * 1e-9
+        stamp = now.to_msg()
         r, g, b, a = p["color"]
         # DELETEALL with an empty ns clears everything, in RViz as in the planner (ARCHITECTURE)
-        markers = [conv.delete_all_marker(self.frame_id, now)]
+        markers = [conv.delete_all_marker(self.frame_id, stamp)]
         for i, obstacle in enumerate(self.scenario.obstacles):
             markers.append(
                 conv.marker_from_ellipsoid(
@@ -89,15 +95,15 @@ class ObstaclePublisher(Node):
                     ns=p["namespace"],
                     id=i,
                     frame_id=self.frame_id,
-                    stamp=now,
+                    stamp=stamp,
                     color=(r, g, b),
                     alpha=a,
                 )
             )
         return MarkerArray(markers=markers)
 
-    def publish_set(self) -> None:
-        self.publisher.publish(self.markers())
+    def publish_set(self, now: Time | None = None) -> None:
+        self.publisher.publish(self.markers(now))
         self.sets_published += 1
 
     def _publish_diagnostics(self) -> None:
@@ -118,7 +124,7 @@ class ObstaclePublisher(Node):
         if "publish_rate" in names:
             self.timer.cancel()
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / self.params["publish_rate"], self.publish_set)
+            self.timer = self.create_timer(1.0 / self.params["publish_rate"], lambda: self.publish_set())
         if "diagnostics_rate" in names:
             self.diagnostics_timer.cancel()
             self.destroy_timer(self.diagnostics_timer)
