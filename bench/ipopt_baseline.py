@@ -25,21 +25,27 @@ subject to, at every step ``k = 1..N``:
   fails there); IPOPT copes with that in practice;
 * (6) exact clearance, for every obstacle ``b``, with an auxiliary ``l_{bk} ∈ Rⁿ``::
 
-      ‖l‖² ≤ 1,   ⟨l, q_k − q_b(t_k)⟩ − sqrt(‖X_kᵀ l‖² + ε) − sqrt(lᵀ Q_b l + ε) ≥ δ.
+      ‖l‖² = 1,   ⟨l, q_k − q_b(t_k)⟩ − sqrt(‖X_kᵀ l‖² + ε) − sqrt(lᵀ Q_b l + ε) ≥ δ.
 
   Why this is ``sd ≥ δ`` (MATH §3): write ``g(l) = ⟨l, d⟩ − ‖X_kᵀl‖ − ‖Q_b^{1/2}l‖``
-  (``ε = 0``). ``g`` is positively homogeneous, so ``sd = max_{‖l‖=1} g``. If
-  ``sd ≥ δ`` the unit maximiser satisfies both inequalities. Conversely, if
-  ``‖l‖ ≤ 1`` and ``g(l) ≥ δ > 0`` then ``l ≠ 0`` and
-  ``sd ≥ g(l/‖l‖) = g(l)/‖l‖ ≥ δ``. With ``ε > 0`` the smoothed ``g_ε ≤ g``,
-  so ``g_ε ≥ δ`` still implies ``sd ≥ δ`` (never optimistic), and it costs at most
-  ``2√ε`` of clearance (``sqrt(a + ε) ≤ sqrt(a) + √ε``): with the default
-  ``ε = 1e-12`` that is 2e-6 length units. ``ε`` keeps the square roots
-  differentiable at ``l = 0``, which IPOPT may visit. For ``δ = 0`` the ball
-  ``‖l‖ ≤ 1`` would admit the trivial ``l = 0`` in the unsmoothed form, so then
-  the constraint is the sphere ``‖l‖² = 1``. ``g`` is concave in ``l``, so for a
-  fixed state the feasible ``l`` form a convex set; jointly with ``q`` the
-  problem is nonconvex (bilinear ``⟨l, q⟩``), as is the original.
+  (``ε = 0``); ``sd = max_{‖l‖=1} g``, so some unit ``l`` has ``g(l) ≥ δ`` exactly
+  when ``sd ≥ δ``. With ``ε > 0`` the smoothed ``g_ε ≤ g``, so ``g_ε ≥ δ`` still
+  implies ``sd ≥ δ`` (never optimistic), and it costs at most ``2√ε`` of clearance
+  (``sqrt(a + ε) ≤ sqrt(a) + √ε``): with the default ``ε = 1e-12`` that is 2e-6
+  length units, below IPOPT's ``constr_viol_tol``. ``g`` is concave in ``l``;
+  jointly with ``q`` the problem is nonconvex (bilinear ``⟨l, q⟩``), as is the
+  original.
+
+  The ball ``‖l‖² ≤ 1`` (``unit="ball"``) is also exact for ``δ > 0``: ``g`` is
+  positively homogeneous, so ``‖l‖ ≤ 1`` and ``g(l) ≥ δ > 0`` give ``l ≠ 0`` and
+  ``sd ≥ g(l/‖l‖) = g(l)/‖l‖ ≥ δ``; conversely the unit maximiser is in the ball.
+  (For ``δ = 0`` the unsmoothed ball version would admit the trivial ``l = 0``, so
+  it falls back to the sphere.) It makes the ``l``-part convex, but it has a trap:
+  from a start that overlaps an obstacle (``sd < 0``) the least violation over
+  the ball is at ``l = 0``, where the constraint's gradient in ``q`` (which is
+  ``l``) vanishes, and IPOPT stalls there (seen on the 20-obstacle scenario and on
+  a one-step test: ``Maximum_Iterations_Exceeded`` with ``l → 0``). The sphere
+  has no such point, so it is the default; the benchmark uses it.
 
 **Paper problem** (the one ``core/riccati.solve_paper`` with ``zoh`` solves exactly,
 MATH §5b): the same variables and dynamics, no inequality constraints, and the
@@ -259,7 +265,11 @@ def _tracking_cost(scenario: Any, q: Any, X: Any, u: Any, U: Any) -> Any:
 
 
 def build_constrained(
-    scenario: Any, *, epsilon: float = 1e-12, options: dict[str, Any] | None = None
+    scenario: Any,
+    *,
+    epsilon: float = 1e-12,
+    unit: str = "sphere",
+    options: dict[str, Any] | None = None,
 ) -> IpoptProblem:
     """The exact-clearance NLP of the module docstring for ``scenario`` (its ``γ_b`` are ignored).
 
@@ -325,7 +335,7 @@ def build_constrained(
         Q_pairs = ca.repmat(configs, 1, N)
         gap, norm2 = clear_fn(q_pairs, X_pairs, L, centers, Q_pairs)
         add(gap, c.delta, np.inf)
-        if c.delta > 0.0:
+        if unit == "ball" and c.delta > 0.0:
             add(norm2, -np.inf, 1.0)
         else:
             add(norm2, 1.0, 1.0)
@@ -549,13 +559,13 @@ def solve(problem: IpoptProblem, x0: np.ndarray) -> IpoptResult:
 
 
 def clearance_by_auxiliary_vector(
-    d: np.ndarray, Q: np.ndarray, Qb: np.ndarray, *, epsilon: float = 1e-12
+    d: np.ndarray, Q: np.ndarray, Qb: np.ndarray, *, epsilon: float = 1e-12, unit: str = "sphere"
 ) -> float:
-    """``max_{‖l‖≤1} g_ε(l)`` for one pair, with the baseline's own clearance expression and IPOPT.
+    """``max g_ε(l)`` over ``‖l‖ = 1`` (or ``≤ 1``) for one pair, with the NLP's clearance expression.
 
-    By the argument in the module docstring this is ``max(sd, 0)`` up to ``2√ε``
-    (the maximum over the ball of a positively homogeneous function), so
-    ``≥ δ`` exactly when ``sd ≥ δ``. Used by the tests to check the formulation.
+    By the argument in the module docstring this is ``sd`` on the sphere and
+    ``max(sd, 0)`` on the ball, up to ``2√ε``; either way it is ``≥ δ > 0`` exactly
+    when ``sd ≥ δ``. Used by the tests to check the formulation.
     """
     _require_casadi()
     n = d.shape[0]
@@ -568,6 +578,15 @@ def clearance_by_auxiliary_vector(
     solver = ca.nlpsol(
         "pair", "ipopt", {"x": l, "f": -g, "g": ca.sumsqr(l)}, {**DEFAULT_OPTIONS, "record_time": False}
     )
-    start = d / max(np.linalg.norm(d), 1e-12)
-    out = solver(x0=start, lbg=-np.inf, ubg=1.0)
+    # Start from the best of a few directions: on the sphere the problem has local maxima.
+    if n == 2:
+        theta = np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+        starts = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    else:
+        starts = _fibonacci_sphere(256) if n == 3 else np.eye(n)
+    values = starts @ d - np.sqrt(np.einsum("ki,ij,kj->k", starts, Q, starts))
+    values -= np.sqrt(np.einsum("ki,ij,kj->k", starts, Qb, starts))
+    start = starts[int(np.argmax(values))]
+    lower = 1.0 if unit == "sphere" else -np.inf
+    out = solver(x0=start, lbg=lower, ubg=1.0)
     return float(-out["f"])

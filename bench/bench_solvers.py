@@ -1,0 +1,355 @@
+"""The solver benchmarks: the project's methods against IPOPT and a compiled Riccati sweep.
+
+Three benches, each a function that returns a JSON-able dict (``bench/run_all.py``
+writes them to ``bench/results/`` and renders ``bench/RESULTS.md``):
+
+:func:`bench_paper`
+    The paper method (``core.riccati.solve_paper``, ``zoh``) against (a) the numba
+    sweep of :mod:`numba_riccati` and (b) IPOPT on the paper's discrete QP
+    (:func:`ipopt_baseline.build_paper`). Before timing, the three answers are
+    compared (trajectories, ``J_h``, ``V(t0)``) and the bench fails if the numba
+    sweep does not agree with the project to rounding.
+:func:`bench_constrained`
+    The constrained method (``core.ilqr.solve_constrained``) against IPOPT on the
+    exact-clearance NLP (:func:`ipopt_baseline.build_constrained`), cold (same
+    initial guess) and warm (the project's previous solution after a perturbation,
+    for both), on the paper scenario, the 3-D scenario and 1, 5, 20 generated
+    obstacles. Both answers are judged by ``core.certificate.certify`` and costed by
+    ``core.cost.sampled_cost``.
+:func:`bench_scaling`
+    Time against the number of steps ``N`` (paper scenario) for both benches.
+
+Times are medians of repeated runs in one process; ratios are between solvers of
+the same run, so a loaded machine slows both (the ratios are what the targets are
+about). IPOPT is run with two barrier strategies (its default ``monotone`` and
+``adaptive``) and compared against the faster of the two that succeeded, so the
+baseline is never handicapped by one unlucky setting.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import statistics
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import ipopt_baseline as ipb
+import numba_riccati as nbr
+import scenarios as bsc
+
+from ellipsoid_ros.core.results import CONSTRAINT_KEYS, Trajectory
+
+#: IPOPT barrier strategies tried for every constrained solve.
+IPOPT_STRATEGIES = ("monotone", "adaptive")
+
+
+def _optional(module: str, name: str) -> Any:
+    """``module.name`` if it can be imported (the project's solvers land while the bench is written)."""
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+def median_time(function: Callable[[], Any], repeats: int, min_total: float = 0.0) -> tuple[float, Any]:
+    """Median wall time of ``function()`` over ``repeats`` runs (more if they take under ``min_total``)."""
+    times: list[float] = []
+    result = None
+    spent = 0.0
+    while len(times) < repeats or spent < min_total:
+        started = time.perf_counter()
+        result = function()
+        elapsed = time.perf_counter() - started
+        times.append(elapsed)
+        spent += elapsed
+        if len(times) >= 10_000:
+            break
+    return statistics.median(times), result
+
+
+def _trajectory(scenario: Any, q: Any, X: Any, u: Any, U: Any) -> Trajectory:
+    return Trajectory(t=scenario.times, q=q, X=X, u=u, U=U)
+
+
+def _judge(scenario: Any, trajectory: Trajectory) -> dict[str, Any]:
+    """The project's certificate and ``J_h`` for a trajectory, as a dict (``None`` where not available)."""
+    sampled_cost = _optional("ellipsoid_ros.core.cost", "sampled_cost")
+    certify = _optional("ellipsoid_ros.core.certificate", "certify")
+    out: dict[str, Any] = {"cost": None, "certified": None, "max_violation": None, "min_clearance": None}
+    if sampled_cost is not None:
+        out["cost"] = float(sampled_cost(scenario, trajectory))
+    if certify is not None:
+        c = certify(scenario, trajectory)
+        out["certified"] = bool(c.certified)
+        out["reached_target"] = bool(c.reached_target)
+        out["max_violation"] = {k: float(c.max_violation[k]) for k in CONSTRAINT_KEYS}
+        out["worst_violation"] = float(max(c.max_violation[k] for k in CONSTRAINT_KEYS))
+        out["min_clearance"] = float(c.min_clearance) if math.isfinite(c.min_clearance) else None
+        out["failures"] = list(c.failures[:3])
+    return out
+
+
+# --------------------------------------------------------------------------- paper method
+
+
+def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
+    solve_paper = _optional("ellipsoid_ros.core.riccati", "solve_paper")
+    if solve_paper is None:
+        return {"scenario": bsc.describe(scenario), "error": "core.riccati.solve_paper not available"}
+    args = nbr.prepare_inputs(scenario)
+    nbr.riccati_sweep(args)  # compile (excluded from timing)
+    nbr.riccati_sweep(args)
+    project = solve_paper(scenario, certify_result=False)
+    compiled = nbr.riccati_sweep(args)
+    traj = project.trajectory
+    scale = 1.0 + max(float(np.abs(traj.q).max()), float(np.abs(traj.u).max()))
+    agreement = {
+        "max_abs_q": float(np.abs(traj.q - compiled.q).max()),
+        "max_abs_X": float(np.abs(traj.X - compiled.X).max()),
+        "max_abs_u": float(np.abs(traj.u - compiled.u).max()),
+        "max_abs_U": float(np.abs(traj.U - compiled.U).max()),
+        "cost_rel": abs(project.cost - compiled.cost) / max(1.0, abs(project.cost)),
+        "value_rel": abs(float(project.value_at_t0) - compiled.value) / max(1.0, abs(compiled.value)),
+    }
+    worst = max(
+        agreement["max_abs_q"], agreement["max_abs_X"], agreement["max_abs_u"], agreement["max_abs_U"]
+    )
+    if compiled.failed_step >= 0 or worst > 1e-8 * scale or agreement["cost_rel"] > 1e-9:
+        raise AssertionError(f"numba sweep disagrees with solve_paper on {scenario.name}: {agreement}")
+
+    t_project, _ = median_time(lambda: solve_paper(scenario, certify_result=False), repeats, 0.5)
+    t_kernel, _ = median_time(lambda: nbr.riccati_sweep(args), repeats, 0.5)
+    t_e2e, _ = median_time(lambda: nbr.riccati_sweep(nbr.prepare_inputs(scenario)), repeats, 0.5)
+
+    problem = ipb.build_paper(scenario)
+    # Cold start for the QP: the initial state held, zero controls (a QP does not care much).
+    N = scenario.steps
+    q0 = np.repeat(scenario.q0[None], N + 1, axis=0)
+    X0 = np.repeat(scenario.X0[None], N + 1, axis=0)
+    x0 = ipb.initial_guess_vector(
+        problem, q0, X0, np.zeros((N, scenario.m)), np.zeros((N, scenario.m, scenario.n))
+    )
+    runs = [ipb.solve(problem, x0) for _ in range(max(3, repeats // 10))]
+    ipopt = runs[-1]
+    ipopt_agreement = {
+        "max_abs_q": float(np.abs(ipopt.q - traj.q).max()),
+        "max_abs_X": float(np.abs(ipopt.X - traj.X).max()),
+        "max_abs_u": float(np.abs(ipopt.u - traj.u).max()),
+        "max_abs_U": float(np.abs(ipopt.U - traj.U).max()),
+        "objective_rel": abs(ipopt.objective - project.cost) / max(1.0, abs(project.cost)),
+    }
+    t_ipopt = statistics.median(r.ipopt_time_s for r in runs)
+    t_ipopt_wall = statistics.median(r.wall_time_s for r in runs)
+    return {
+        "scenario": bsc.describe(scenario),
+        "project_s": t_project,
+        "numba_kernel_s": t_kernel,
+        "numba_end_to_end_s": t_e2e,
+        "ipopt_s": t_ipopt,
+        "ipopt_wall_s": t_ipopt_wall,
+        "ipopt_status": ipopt.status,
+        "ipopt_iterations": ipopt.iterations,
+        "ipopt_build_s": problem.build_time_s,
+        "ratio_project_over_numba_e2e": t_project / t_e2e,
+        "ratio_project_over_numba_kernel": t_project / t_kernel,
+        "ratio_ipopt_over_project": t_ipopt / t_project,
+        "cost_project": float(project.cost),
+        "value_project": float(project.value_at_t0),
+        "cost_numba": compiled.cost,
+        "objective_ipopt": ipopt.objective,
+        "agreement_numba": agreement,
+        "agreement_ipopt": ipopt_agreement,
+    }
+
+
+def bench_paper(repeats: int = 30) -> dict[str, Any]:
+    """Paper method vs compiled sweep vs IPOPT QP, on the paper and 3-D scenarios."""
+    cases = []
+    for scenario in (bsc.paper("paper"), bsc.three_d("paper")):
+        try:
+            cases.append(_paper_case(scenario, repeats))
+        except Exception as exc:  # a failing case is reported, not hidden
+            cases.append({"scenario": bsc.describe(scenario), "error": f"{type(exc).__name__}: {exc}"})
+            traceback.print_exc()
+    return {"bench": "paper", "repeats": repeats, "cases": cases}
+
+
+# --------------------------------------------------------------------------- constrained method
+
+
+def cold_start(scenario: Any) -> tuple[Trajectory, str]:
+    """The initial guess of the project's constrained solver, and how it was obtained.
+
+    Asks ``core.ilqr`` for it (``initial_guess`` / ``cold_start``) if it exposes one;
+    else the paper method's closed loop for the same scenario with ``γ_b = 0`` (the
+    LQR path that ignores the obstacles), which is what an iLQR is naturally started
+    from.
+    """
+    for name in ("initial_guess", "cold_start", "initial_trajectory"):
+        function = _optional("ellipsoid_ros.core.ilqr", name)
+        if function is not None:
+            guess = function(scenario)
+            trajectory = getattr(guess, "trajectory", guess)
+            return trajectory, f"core.ilqr.{name}(scenario)"
+    solve_paper = _optional("ellipsoid_ros.core.riccati", "solve_paper")
+    paper = solve_paper(scenario.replace(method="paper"), certify_result=False)
+    return paper.trajectory, "paper-method (LQR, γ_b = 0) closed loop"
+
+
+def _ipopt_runs(
+    scenario: Any,
+    guess: Trajectory,
+    repeats: int,
+    problems: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """IPOPT from ``guess`` with each barrier strategy; the best successful one is ``best``."""
+    out: dict[str, Any] = {"strategies": {}}
+    problems = problems if problems is not None else {}
+    for strategy in IPOPT_STRATEGIES:
+        problem = problems.get(strategy)
+        if problem is None:
+            problem = ipb.build_constrained(scenario, options={"ipopt.mu_strategy": strategy})
+            problems[strategy] = problem
+        else:
+            problem = ipb.with_obstacles_moved(problem, scenario)
+        x0 = ipb.initial_guess_vector(problem, guess.q, guess.X, guess.u, guess.U)
+        runs = [ipb.solve(problem, x0)]
+        if runs[0].ipopt_time_s < 5.0:
+            runs += [ipb.solve(problem, x0) for _ in range(repeats - 1)]
+        r = runs[-1]
+        judged = _judge(scenario, _trajectory(scenario, r.q, r.X, r.u, r.U))
+        out["strategies"][strategy] = {
+            "status": r.status,
+            "success": r.success,
+            "iterations": r.iterations,
+            "ipopt_s": statistics.median(x.ipopt_time_s for x in runs),
+            "wall_s": statistics.median(x.wall_time_s for x in runs),
+            "build_s": problem.build_time_s,
+            "objective": r.objective,
+            "variables": problem.n_variables,
+            "constraints": problem.n_constraints,
+            **judged,
+        }
+    ok = {k: v for k, v in out["strategies"].items() if v["success"]}
+    pool = ok or out["strategies"]
+    out["best"] = min(pool, key=lambda k: pool[k]["ipopt_s"])
+    return out
+
+
+def _project_run(
+    solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None
+) -> tuple[dict[str, Any], Any]:
+    t, result = median_time(lambda: solve_constrained(scenario, warm_start=warm_start), repeats)
+    judged = _judge(scenario, result.trajectory)
+    return {
+        "time_s": t,
+        "reported_solve_time_s": float(result.solve_time_s),
+        "converged": bool(result.converged),
+        "iterations": int(result.iterations),
+        "message": result.message,
+        "own_cost": float(result.cost),
+        **judged,
+    }, result
+
+
+def _compare(project: dict[str, Any], ipopt: dict[str, Any]) -> dict[str, Any]:
+    best = ipopt["strategies"][ipopt["best"]]
+    out: dict[str, Any] = {"ipopt_strategy": ipopt["best"]}
+    if project.get("time_s"):
+        out["time_ratio_ipopt_over_project"] = best["ipopt_s"] / project["time_s"]
+        out["wall_ratio_ipopt_over_project"] = best["wall_s"] / project["time_s"]
+    if project.get("cost") is not None and best.get("cost") is not None:
+        out["cost_ratio_project_over_ipopt"] = project["cost"] / best["cost"]
+    return out
+
+
+def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = True) -> dict[str, Any]:
+    solve_constrained = _optional("ellipsoid_ros.core.ilqr", "solve_constrained")
+    guess, guess_source = cold_start(scenario)
+    case: dict[str, Any] = {"name": name, "scenario": bsc.describe(scenario), "initial_guess": guess_source}
+    problems: dict[str, Any] = {}
+    case["cold"] = {"ipopt": _ipopt_runs(scenario, guess, repeats, problems)}
+    previous = None
+    if solve_constrained is None:
+        case["cold"]["project"] = {"error": "core.ilqr.solve_constrained not available"}
+    else:
+        project, previous = _project_run(solve_constrained, scenario, repeats)
+        case["cold"]["project"] = project
+        case["cold"]["compare"] = _compare(project, case["cold"]["ipopt"])
+    if not perturb:
+        return case
+    # Warm starts: the project's previous solution (else IPOPT's best) after a perturbation.
+    if previous is not None:
+        warm_guess = previous.trajectory
+        warm_source = "project's cold solution"
+    else:
+        warm_guess = guess
+        warm_source = "cold initial guess (project solver not available)"
+    perturbations = [("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems)]
+    if scenario.n == 2:
+        perturbations.append(("obstacle added near the path", bsc.added_obstacle(scenario), None))
+    case["warm"] = []
+    for label, perturbed, reuse in perturbations:
+        entry: dict[str, Any] = {"perturbation": label, "initial_guess": warm_source}
+        entry["ipopt"] = _ipopt_runs(perturbed, warm_guess, repeats, dict(reuse) if reuse else None)
+        if solve_constrained is not None:
+            project, _ = _project_run(solve_constrained, perturbed, repeats, warm_start=previous)
+            entry["project"] = project
+            entry["compare"] = _compare(project, entry["ipopt"])
+        case["warm"].append(entry)
+    return case
+
+
+def constrained_cases() -> list[tuple[str, Any]]:
+    """The scenarios of the constrained bench, in table order."""
+    return [
+        ("paper", bsc.paper("constrained")),
+        ("3-D", bsc.three_d("constrained")),
+        ("1 obstacle", bsc.generated_obstacles(1)),
+        ("5 obstacles", bsc.generated_obstacles(5)),
+        ("20 obstacles", bsc.generated_obstacles(20)),
+    ]
+
+
+def bench_constrained(repeats: int = 3) -> dict[str, Any]:
+    """Constrained method vs IPOPT, cold and warm, on every case of :func:`constrained_cases`."""
+    cases = []
+    for name, scenario in constrained_cases():
+        try:
+            cases.append(_constrained_case(name, scenario, repeats))
+        except Exception as exc:
+            cases.append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
+            traceback.print_exc()
+        print(f"constrained: {name} done", file=sys.stderr, flush=True)
+    return {"bench": "constrained", "repeats": repeats, "cases": cases}
+
+
+# --------------------------------------------------------------------------- scaling
+
+
+def bench_scaling(steps: tuple[int, ...] = (50, 100, 200, 400), repeats: int = 3) -> dict[str, Any]:
+    """Time against ``N`` on the paper scenario: paper method / numba / IPOPT QP, and constrained / IPOPT."""
+    paper_rows = []
+    constrained_rows = []
+    for N in steps:
+        try:
+            paper_rows.append(_paper_case(bsc.paper("paper", steps=N), max(10, repeats * 5)))
+        except Exception as exc:
+            paper_rows.append({"scenario": {"steps": N}, "error": f"{type(exc).__name__}: {exc}"})
+        try:
+            constrained_rows.append(
+                _constrained_case(f"paper N={N}", bsc.paper("constrained", steps=N), repeats, perturb=False)
+            )
+        except Exception as exc:
+            constrained_rows.append({"name": f"paper N={N}", "error": f"{type(exc).__name__}: {exc}"})
+        print(f"scaling: N={N} done", file=sys.stderr, flush=True)
+    return {"bench": "scaling", "repeats": repeats, "paper": paper_rows, "constrained": constrained_rows}

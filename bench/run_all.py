@@ -1,0 +1,536 @@
+"""Entry point of ``make bench``: run every benchmark, write ``bench/results/*.json``, render ``RESULTS.md``.
+
+Usage::
+
+    .venv/bin/python bench/run_all.py            # everything (what `make bench` runs)
+    .venv/bin/python bench/run_all.py --quick    # fewer repeats and steps, for a smoke test
+    .venv/bin/python bench/run_all.py --render   # only re-render RESULTS.md from bench/results/
+
+Each bench runs in its own child process (``--child NAME``), so one crash does not
+lose the others and the environment of a child can differ: the paper bench runs a
+second time with ``OPENBLAS_NUM_THREADS=1`` because, on small matrices, the
+thread start-up of the BLAS that SciPy ships can dominate a millisecond solve. The
+environment (command, date, machine, load, BLAS, versions) goes to
+``bench/results/environment.json`` and into the page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+RESULTS_DIR = HERE / "results"
+RESULTS_MD = HERE / "RESULTS.md"
+RECORDER_BENCH = HERE / "bench_recorder.py"
+
+#: Targets of the issue (ratios measured in the same run).
+TARGET_CONSTRAINED_SPEEDUP = 20.0
+TARGET_PAPER_VS_NUMBA = 3.0
+TARGET_PAPER_VS_IPOPT = 100.0
+
+
+# --------------------------------------------------------------------------- environment
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _blas_info() -> Any:
+    try:
+        from threadpoolctl import threadpool_info
+
+        return {"source": "threadpoolctl", "pools": threadpool_info()}
+    except ImportError:
+        pass
+    import numpy as np
+
+    try:
+        config = np.show_config(mode="dicts")
+        deps = config.get("Build Dependencies", {}) if isinstance(config, dict) else {}
+        return {"source": "numpy.show_config", "blas": deps.get("blas"), "lapack": deps.get("lapack")}
+    except Exception as exc:  # numpy's config layout is not an API; record what happened
+        return {"source": "numpy.show_config", "error": str(exc)}
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "scipy", "casadi", "numba", "llvmlite"):
+        try:
+            module = __import__(name)
+            out[name] = str(getattr(module, "__version__", "?"))
+        except ImportError:
+            out[name] = "not installed"
+    return out
+
+
+def _git() -> dict[str, Any]:
+    def run(*args: str) -> str:
+        try:
+            return subprocess.run(
+                ["git", *args], cwd=REPO, capture_output=True, text=True, check=False
+            ).stdout.strip()
+        except OSError:
+            return ""
+
+    return {"commit": run("rev-parse", "HEAD"), "dirty_files": len(run("status", "--porcelain").splitlines())}
+
+
+def environment(command: str) -> dict[str, Any]:
+    """What a reader needs to judge and rerun the numbers."""
+    try:
+        meminfo = Path("/proc/meminfo").read_text().splitlines()[0]
+    except OSError:
+        meminfo = "unknown"
+    return {
+        "command": command,
+        "date_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+        "nproc": os.cpu_count(),
+        "cpu_model": _cpu_model(),
+        "memory": meminfo,
+        "platform": platform.platform(),
+        "load_average_start": list(os.getloadavg()),
+        "env": {
+            k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OPENBLAS_CORETYPE", "OMP_NUM_THREADS")
+        },
+        "versions": _versions(),
+        "blas": _blas_info(),
+        "git": _git(),
+    }
+
+
+# --------------------------------------------------------------------------- children
+
+
+def _child(name: str, out: Path, quick: bool) -> int:
+    sys.path.insert(0, str(HERE))
+    import bench_solvers as bs
+
+    started = time.perf_counter()
+    if name.startswith("paper"):
+        result = bs.bench_paper(repeats=10 if quick else 30)
+    elif name == "constrained":
+        result = bs.bench_constrained(repeats=1 if quick else 3)
+    elif name == "scaling":
+        result = bs.bench_scaling(
+            steps=(50, 100) if quick else (50, 100, 200, 400), repeats=1 if quick else 3
+        )
+    else:
+        raise SystemExit(f"unknown bench {name!r}")
+    result["elapsed_s"] = time.perf_counter() - started
+    result["load_average_end"] = list(os.getloadavg())
+    result["env"] = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    out.write_text(json.dumps(result, indent=1, default=str) + "\n")
+    return 0
+
+
+def _run_child(name: str, quick: bool, extra_env: dict[str, str] | None = None) -> dict[str, Any]:
+    out = RESULTS_DIR / f"{name}.json"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", name, "--out", str(out)]
+    if quick:
+        cmd.append("--quick")
+    env = {**os.environ, **(extra_env or {})}
+    started = time.perf_counter()
+    print(f"[bench] {name} ...", flush=True)
+    proc = subprocess.run(cmd, cwd=REPO, env=env, check=False)
+    elapsed = time.perf_counter() - started
+    print(f"[bench] {name}: exit {proc.returncode} after {elapsed:.0f} s", flush=True)
+    return {"name": name, "returncode": proc.returncode, "elapsed_s": elapsed, "extra_env": extra_env or {}}
+
+
+def _run_recorder_bench() -> dict[str, Any]:
+    """Run ``bench/bench_recorder.py`` (another helper's) if it exists; keep its output for the page."""
+    if not RECORDER_BENCH.exists():
+        return {"present": False}
+    started = time.perf_counter()
+    print("[bench] recorder ...", flush=True)
+    proc = subprocess.run(
+        [sys.executable, str(RECORDER_BENCH)], cwd=REPO, capture_output=True, text=True, check=False
+    )
+    info = {
+        "present": True,
+        "returncode": proc.returncode,
+        "elapsed_s": time.perf_counter() - started,
+        "stdout_tail": proc.stdout[-6000:],
+        "stderr_tail": proc.stderr[-2000:],
+    }
+    (RESULTS_DIR / "recorder_run.json").write_text(json.dumps(info, indent=1) + "\n")
+    print(f"[bench] recorder: exit {proc.returncode}", flush=True)
+    return info
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def _load(name: str) -> Any:
+    path = RESULTS_DIR / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _ms(seconds: Any) -> str:
+    if seconds is None:
+        return "—"
+    seconds = float(seconds)
+    if seconds < 1e-3:
+        return f"{seconds * 1e3:.3f}"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.1f}"
+    return f"{seconds * 1e3:.0f}"
+
+
+def _x(value: Any, digits: int = 1) -> str:
+    return "—" if value is None else f"{float(value):.{digits}f}×"
+
+
+def _num(value: Any, fmt: str = ".6g") -> str:
+    return "—" if value is None else format(float(value), fmt)
+
+
+def _met(ok: bool | None) -> str:
+    return "n/a" if ok is None else ("**met**" if ok else "**missed**")
+
+
+def _violation(judged: dict[str, Any]) -> str:
+    if judged.get("worst_violation") is None:
+        return "—"
+    cert = "certified" if judged.get("certified") else "not certified"
+    return f"{judged['worst_violation']:.1e} ({cert})"
+
+
+def _paper_section(data: Any, title: str) -> list[str]:
+    if data is None:
+        return [f"### {title}", "", "Not run.", ""]
+    lines = [
+        f"### {title}",
+        "",
+        f"Median of ≥ {data['repeats']} runs (≥ 0.5 s in total per solver); IPOPT: median of 3 solves, "
+        "IPOPT's own `t_wall_total`. Project = `solve_paper(scenario, certify_result=False)` (sweep, "
+        "closed loop, `J_h`, `V(t0)`; from the `Scenario`, ZOH matrices included). Numba end-to-end "
+        "includes the same preparation (`dynamics.discretize`, obstacle centres); numba kernel is the "
+        "compiled sweep + rollout + `J_h` alone.",
+        "",
+        "| scenario | N | project ms | numba e2e ms | numba kernel ms | IPOPT QP ms | project / numba e2e "
+        f"(target ≤ {TARGET_PAPER_VS_NUMBA:g}×) | project / numba kernel | IPOPT / project "
+        f"(target ≥ {TARGET_PAPER_VS_IPOPT:g}×) | J_h project | J_h IPOPT | max traj. diff numba, IPOPT |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for case in data["cases"]:
+        sc = case["scenario"]
+        if "error" in case:
+            lines.append(f"| {sc.get('name', '?')} | {sc.get('steps', '?')} | error: {case['error']} |")
+            continue
+        r1 = case["ratio_project_over_numba_e2e"]
+        r2 = case["ratio_project_over_numba_kernel"]
+        r3 = case["ratio_ipopt_over_project"]
+        dn = max(v for k, v in case["agreement_numba"].items() if k.startswith("max_abs"))
+        di = max(v for k, v in case["agreement_ipopt"].items() if k.startswith("max_abs"))
+        lines.append(
+            f"| {sc['name']} | {sc['steps']} | {_ms(case['project_s'])} | "
+            f"{_ms(case['numba_end_to_end_s'])} | {_ms(case['numba_kernel_s'])} | {_ms(case['ipopt_s'])} | "
+            f"{_x(r1)} {_met(r1 <= TARGET_PAPER_VS_NUMBA)} | {_x(r2)} | "
+            f"{_x(r3, 2)} {_met(r3 >= TARGET_PAPER_VS_IPOPT)} | {_num(case['cost_project'], '.10g')} | "
+            f"{_num(case['objective_ipopt'], '.10g')} | {dn:.1e}, {di:.1e} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _constrained_row(name: str, kind: str, entry: dict[str, Any]) -> str:
+    ipopt = entry["ipopt"]
+    best = ipopt["strategies"][ipopt["best"]]
+    project = entry.get("project", {})
+    cmp_ = entry.get("compare", {})
+    if "error" in project:
+        p_time = p_cost = p_viol = p_iter = "—"
+        note = project["error"]
+    else:
+        p_time = _ms(project.get("time_s"))
+        p_cost = _num(project.get("cost"), ".6f")
+        p_viol = _violation(project)
+        p_iter = str(project.get("iterations", "—"))
+        note = "" if project.get("converged") else "not converged"
+    ratio = cmp_.get("time_ratio_ipopt_over_project")
+    cost_ratio = cmp_.get("cost_ratio_project_over_ipopt")
+    speed_ok = None if ratio is None else ratio >= TARGET_CONSTRAINED_SPEEDUP
+    cost_ok = None if cost_ratio is None else cost_ratio <= 1.0 + 1e-6
+    viol_ok = None if project.get("certified") is None else bool(project.get("certified"))
+    strategies = ", ".join(
+        f"{k}: {_ms(v['ipopt_s'])} ms/{v['iterations']} it{'' if v['success'] else ' (' + v['status'] + ')'}"
+        for k, v in ipopt["strategies"].items()
+    )
+    return (
+        f"| {name} | {kind} | {p_time} | {p_iter} | {_ms(best['ipopt_s'])} ({ipopt['best']}) | "
+        f"{_x(ratio)} {_met(speed_ok)} | {p_cost} | {_num(best.get('cost'), '.6f')} | "
+        f"{_num(cost_ratio, '.6f')} {_met(cost_ok)} | {p_viol} {_met(viol_ok)} | {_violation(best)} | "
+        f"{strategies} | {note} |"
+    )
+
+
+_CONSTRAINED_HEADER = [
+    "| case | start | project ms | project it | IPOPT ms (strategy) | IPOPT / project time "
+    f"(target ≥ {TARGET_CONSTRAINED_SPEEDUP:g}×) | J_h project | J_h IPOPT | cost ratio project / IPOPT "
+    "(target ≤ 1) | project worst violation (target: none) | IPOPT worst violation | IPOPT runs | note |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def _constrained_section(data: Any) -> list[str]:
+    if data is None:
+        return ["### Constrained method vs IPOPT", "", "Not run.", ""]
+    lines = [
+        "### Constrained method vs IPOPT (exact clearance), cold and warm",
+        "",
+        f"Median of {data['repeats']} runs each. Project = `core.ilqr.solve_constrained` (wall time of the "
+        "call); IPOPT = its own `t_wall_total`, the faster of its `monotone` (default) and `adaptive` "
+        "barrier strategies among those that succeeded (both listed). Costs are `core.cost.sampled_cost`, "
+        "violations `core.certificate.certify` (largest of the five constraint violations, in length "
+        "units, between samples too), for both solvers. Warm: both start from the project's cold "
+        "solution of the unperturbed problem.",
+        "",
+        *_CONSTRAINED_HEADER,
+    ]
+    guesses = set()
+    for case in data["cases"]:
+        if "error" in case:
+            lines.append(f"| {case['name']} | error: {case['error']} |")
+            continue
+        guesses.add(case.get("initial_guess", "?"))
+        lines.append(_constrained_row(case["name"], "cold", case["cold"]))
+        for entry in case.get("warm", []):
+            lines.append(_constrained_row(case["name"], f"warm: {entry['perturbation']}", entry))
+    lines += ["", f"Cold initial guess (both solvers): {'; '.join(sorted(guesses))}.", ""]
+    return lines
+
+
+def _scaling_section(data: Any) -> list[str]:
+    if data is None:
+        return ["### Scaling", "", "Not run.", ""]
+    lines = [
+        "### Scaling with the number of steps N (paper scenario)",
+        "",
+        "| N | paper: project ms | paper: numba kernel ms | paper: IPOPT QP ms | constrained: project ms | "
+        "constrained: IPOPT ms | IPOPT / project (constrained) | IPOPT variables |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for paper, cons in zip(data["paper"], data["constrained"], strict=False):
+        N = paper.get("scenario", {}).get("steps", "?")
+        if "error" in cons:
+            c_p = c_i = c_r = c_v = "—"
+        else:
+            ip = cons["cold"]["ipopt"]
+            best = ip["strategies"][ip["best"]]
+            c_i = _ms(best["ipopt_s"])
+            c_v = str(best["variables"])
+            proj = cons["cold"].get("project", {})
+            c_p = _ms(proj.get("time_s"))
+            c_r = _x(cons["cold"].get("compare", {}).get("time_ratio_ipopt_over_project"))
+        lines.append(
+            f"| {N} | {_ms(paper.get('project_s'))} | {_ms(paper.get('numba_kernel_s'))} | "
+            f"{_ms(paper.get('ipopt_s'))} | {c_p} | {c_i} | {c_r} | {c_v} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _obstacle_scaling(data: Any) -> list[str]:
+    if data is None:
+        return []
+    lines = [
+        "### Scaling with the number of obstacles (cold, N = 100)",
+        "",
+        "| obstacles | project ms | IPOPT ms | IPOPT / project | IPOPT variables | IPOPT constraints |",
+        "|---|---|---|---|---|---|",
+    ]
+    for case in data["cases"]:
+        if "error" in case or not case["name"].endswith(("obstacle", "obstacles")):
+            continue
+        ip = case["cold"]["ipopt"]
+        best = ip["strategies"][ip["best"]]
+        proj = case["cold"].get("project", {})
+        lines.append(
+            f"| {case['scenario']['obstacles']} | {_ms(proj.get('time_s'))} | {_ms(best['ipopt_s'])} | "
+            f"{_x(case['cold'].get('compare', {}).get('time_ratio_ipopt_over_project'))} | "
+            f"{best['variables']} | {best['constraints']} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _recorder_section() -> list[str]:
+    lines = ["## Recorder benchmark (`bench/bench_recorder.py`)", ""]
+    md = RESULTS_DIR / "recorder.md"
+    info = _load("recorder_run")
+    if md.exists():
+        lines += [md.read_text().rstrip(), ""]
+    elif info is None or not info.get("present"):
+        lines += [
+            "<!-- recorder section: written by bench/bench_recorder.py (another helper's file) -->",
+            "",
+            "Not present in this run.",
+            "",
+        ]
+    else:
+        lines += [
+            f"Exit code {info['returncode']}, {info['elapsed_s']:.0f} s. Its output:",
+            "",
+            "```",
+            info["stdout_tail"].rstrip(),
+            "```",
+            "",
+        ]
+    return lines
+
+
+def render() -> str:
+    """``RESULTS.md`` from the JSON files in ``bench/results/``."""
+    env = _load("environment") or {}
+    versions = env.get("versions", {})
+    lines = [
+        "# Benchmark results",
+        "",
+        "Generated by `bench/run_all.py` from `bench/results/*.json`; do not edit by hand.",
+        "",
+        f"- Command: `{env.get('command', 'make bench')}`",
+        f"- Date: {env.get('date_utc', '?')}",
+        f"- Machine: {env.get('nproc', '?')} CPUs, {env.get('cpu_model', '?')}; {env.get('memory', '')}; "
+        f"{env.get('platform', '')}",
+        f"- Load average (1, 5, 15 min) at start: {env.get('load_average_start')}"
+        f"{'; at end: ' + str(env.get('load_average_end')) if env.get('load_average_end') else ''}. "
+        "A load above the CPU count means the machine was shared while the numbers were taken; the "
+        "ratios (same run, same load) are what the targets are about.",
+        f"- Environment: {env.get('env')}",
+        "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()),
+        f"- Git: {env.get('git', {}).get('commit', '?')} ({env.get('git', {}).get('dirty_files', '?')} "
+        "files modified or untracked in the working tree at the time)",
+        f"- BLAS: {json.dumps(env.get('blas'), default=str)[:600]}",
+        "",
+        "## Targets",
+        "",
+    ]
+    lines += _targets_summary()
+    lines += ["", "## Paper method", ""]
+    lines += _paper_section(_load("paper"), "Paper method vs compiled sweep vs IPOPT (default BLAS threads)")
+    lines += _paper_section(_load("paper_blas1"), "The same with `OPENBLAS_NUM_THREADS=1`")
+    lines += ["## Constrained method", ""]
+    lines += _constrained_section(_load("constrained"))
+    lines += _obstacle_scaling(_load("constrained"))
+    lines += _scaling_section(_load("scaling"))
+    lines += _recorder_section()
+    return "\n".join(lines) + "\n"
+
+
+def _targets_summary() -> list[str]:
+    out = []
+    cons = _load("constrained")
+    if cons is not None:
+        ratios, costs, certs = [], [], []
+        for case in cons["cases"]:
+            if "error" in case:
+                out.append(f"- constrained {case['name']}: error ({case['error']})")
+                continue
+            for entry in [case["cold"], *case.get("warm", [])]:
+                cmp_ = entry.get("compare", {})
+                if "time_ratio_ipopt_over_project" in cmp_:
+                    ratios.append(cmp_["time_ratio_ipopt_over_project"])
+                if "cost_ratio_project_over_ipopt" in cmp_:
+                    costs.append(cmp_["cost_ratio_project_over_ipopt"])
+                if entry.get("project", {}).get("certified") is not None:
+                    certs.append(entry["project"]["certified"])
+        if ratios:
+            out.append(
+                f"- Constrained ≥ {TARGET_CONSTRAINED_SPEEDUP:g}× faster than IPOPT (cold and warm): "
+                f"{_met(min(ratios) >= TARGET_CONSTRAINED_SPEEDUP)} — IPOPT / project from "
+                f"{min(ratios):.2f}× to {max(ratios):.2f}× over {len(ratios)} solves."
+            )
+            out.append(
+                f"- Equal or lower cost than IPOPT: {_met(max(costs) <= 1 + 1e-6)} — cost ratio project / "
+                f"IPOPT from {min(costs):.6f} to {max(costs):.6f}."
+            )
+            out.append(
+                f"- No violations (certified): {_met(all(certs))} — {sum(certs)} of {len(certs)} project "
+                "solutions certified."
+            )
+        else:
+            out.append("- Constrained targets: the project's constrained solver did not run (see below).")
+    for name in ("paper", "paper_blas1"):
+        data = _load(name)
+        if data is None:
+            continue
+        ok = [c for c in data["cases"] if "error" not in c]
+        if not ok:
+            continue
+        label = "" if name == "paper" else " (OPENBLAS_NUM_THREADS=1)"
+        r1 = [c["ratio_project_over_numba_e2e"] for c in ok]
+        r3 = [c["ratio_ipopt_over_project"] for c in ok]
+        out.append(
+            f"- Paper method within {TARGET_PAPER_VS_NUMBA:g}× of the numba sweep{label}: "
+            f"{_met(max(r1) <= TARGET_PAPER_VS_NUMBA)} — project / numba end-to-end "
+            f"{min(r1):.1f}× to {max(r1):.1f}×."
+        )
+        out.append(
+            f"- Paper method ≥ {TARGET_PAPER_VS_IPOPT:g}× faster than IPOPT{label}: "
+            f"{_met(min(r3) >= TARGET_PAPER_VS_IPOPT)} — IPOPT / project {min(r3):.2f}× to {max(r3):.2f}×."
+        )
+    return out or ["- No results yet."]
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (smoke test)")
+    parser.add_argument("--render", action="store_true", help="only re-render RESULTS.md")
+    parser.add_argument(
+        "--only", nargs="*", default=None, help="benches to run (paper, constrained, scaling)"
+    )
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--out", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        return _child(args.child, Path(args.out), args.quick)
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    if not args.render:
+        command = (
+            "make bench"
+            if not (args.quick or args.only)
+            else "python bench/run_all.py "
+            + " ".join((["--quick"] if args.quick else []) + (["--only", *args.only] if args.only else []))
+        )
+        env = environment(command)
+        (RESULTS_DIR / "environment.json").write_text(json.dumps(env, indent=1, default=str) + "\n")
+        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "recorder"]
+        runs = []
+        for name in wanted:
+            if name == "recorder":
+                _run_recorder_bench()
+            elif name == "paper_blas1":
+                runs.append(_run_child("paper_blas1", args.quick, {"OPENBLAS_NUM_THREADS": "1"}))
+            else:
+                runs.append(_run_child(name, args.quick))
+        env["load_average_end"] = list(os.getloadavg())
+        env["runs"] = runs
+        (RESULTS_DIR / "environment.json").write_text(json.dumps(env, indent=1, default=str) + "\n")
+    RESULTS_MD.write_text(render())
+    print(f"[bench] wrote {RESULTS_MD.relative_to(REPO)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
