@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,17 @@ from .validation import (
 )
 
 METHODS = ("paper", "constrained")
+
+
+class _Loader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no type hints
+    """``yaml.SafeLoader`` that also reads YAML 1.2 floats such as ``1e3`` (YAML 1.1 makes them strings)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 INTEGRATORS = ("euler", "zoh", "rk4")
 
 _TOP_KEYS = {
@@ -147,7 +159,8 @@ class Scenario:
     @property
     def times(self) -> FloatArray:
         """The grid ``t_k = t0 + k h``, shape ``(N + 1,)``."""
-        return self.t0 + self.h * np.arange(self.steps + 1)
+        grid: FloatArray = self.t0 + self.h * np.arange(self.steps + 1, dtype=np.float64)
+        return grid
 
     @property
     def Q0(self) -> FloatArray:
@@ -188,9 +201,11 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{label}: not a UTF-8 text file") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: no arbitrary objects
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -205,7 +220,7 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
     def fail(field_name: str, message: str) -> ScenarioError:
         return ScenarioError(f"{label}: {field_name}: {message}")
 
-    class E(ScenarioError):
+    class _FileScenarioError(ScenarioError):
         """The check_* helpers put the field first; this puts the file label before it."""
 
         def __init__(self, message: str) -> None:
@@ -246,8 +261,8 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
 
     time_s = section("time")
     only(time_s, {"t0", "t1", "steps"}, "time")
-    t0 = check_scalar(time_s.get("t0", 0.0), "time.t0", error=E)
-    t1 = check_scalar(need(time_s, "t1", "time"), "time.t1", error=E)
+    t0 = check_scalar(time_s.get("t0", 0.0), "time.t0", error=_FileScenarioError)
+    t1 = check_scalar(need(time_s, "t1", "time"), "time.t1", error=_FileScenarioError)
     if not t1 > t0:
         raise fail("time.t1", f"must be greater than time.t0 ({t0:g}), got {t1:g}")
     steps_value = need(time_s, "steps", "time")
@@ -256,29 +271,33 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
 
     dyn = section("dynamics", required=False)
     only(dyn, {"A", "B"}, "dynamics")
-    A = check_matrix(dyn.get("A", np.zeros((n, n))), "dynamics.A", (n, n), error=E)
-    B = check_matrix(dyn.get("B", np.eye(n)), "dynamics.B", (n, None), error=E)
+    A = check_matrix(dyn.get("A", np.zeros((n, n))), "dynamics.A", (n, n), error=_FileScenarioError)
+    B = check_matrix(dyn.get("B", np.eye(n)), "dynamics.B", (n, None), error=_FileScenarioError)
     if B.shape[1] < 1:
         raise fail("dynamics.B", f"expected shape ({n}, m) with m >= 1, got {B.shape}")
 
     init = section("initial")
     only(init, {"center", "shape", "configuration"}, "initial")
-    q0 = check_vector(need(init, "center", "initial"), "initial.center", n, error=E)
+    q0 = check_vector(need(init, "center", "initial"), "initial.center", n, error=_FileScenarioError)
     if ("shape" in init) == ("configuration" in init):
         raise fail("initial", "give exactly one of 'shape' (X0) or 'configuration' (Q0)")
     if "shape" in init:
-        X0 = check_shape_factor(init["shape"], "initial.shape", n, error=E)
+        X0 = check_shape_factor(init["shape"], "initial.shape", n, error=_FileScenarioError)
     else:
-        X0 = shape_from_configuration(check_spd(init["configuration"], "initial.configuration", n, error=E))
+        X0 = shape_from_configuration(
+            check_spd(init["configuration"], "initial.configuration", n, error=_FileScenarioError)
+        )
 
     target: Target | None = None
     if data.get("target") is not None:
         tgt = section("target")
         only(tgt, {"center", "configuration", "attitude", "tolerance"}, "target")
-        qT = check_vector(need(tgt, "center", "target"), "target.center", n, error=E)
-        QT = check_spd(need(tgt, "configuration", "target"), "target.configuration", n, error=E)
+        qT = check_vector(need(tgt, "center", "target"), "target.center", n, error=_FileScenarioError)
+        QT = check_spd(
+            need(tgt, "configuration", "target"), "target.configuration", n, error=_FileScenarioError
+        )
         if tgt.get("attitude") is not None:
-            W = check_matrix(tgt["attitude"], "target.attitude", (n, n), error=E)
+            W = check_matrix(tgt["attitude"], "target.attitude", (n, n), error=_FileScenarioError)
             if not np.allclose(W.T @ W, np.eye(n), atol=1e-6) or not np.linalg.det(W) > 0:
                 raise fail("target.attitude", "expected a rotation matrix (orthogonal, det +1)")
             XT = shape_from_configuration(QT, W)
@@ -293,31 +312,49 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
             configuration=QT,
             shape=XT,
             tolerance_center=check_scalar(
-                tol.get("center", 0.05), "target.tolerance.center", minimum=0.0, strict=True, error=E
+                tol.get("center", 0.05),
+                "target.tolerance.center",
+                minimum=0.0,
+                strict=True,
+                error=_FileScenarioError,
             ),
             tolerance_configuration=check_scalar(
                 tol.get("configuration", 0.05),
                 "target.tolerance.configuration",
                 minimum=0.0,
                 strict=True,
-                error=E,
+                error=_FileScenarioError,
             ),
         )
 
     w = section("weights", required=False)
     only(w, {f.name for f in dataclasses.fields(Weights)}, "weights")
     weights = Weights(
-        alpha=check_scalar(w.get("alpha", 1.0), "weights.alpha", minimum=0.0, strict=True, error=E),
-        beta=check_scalar(w.get("beta", 1.0), "weights.beta", minimum=0.0, strict=True, error=E),
-        gamma_obstacle=check_scalar(
-            w.get("gamma_obstacle", 0.0), "weights.gamma_obstacle", minimum=0.0, error=E
+        alpha=check_scalar(
+            w.get("alpha", 1.0), "weights.alpha", minimum=0.0, strict=True, error=_FileScenarioError
         ),
-        gamma_shape=check_scalar(w.get("gamma_shape", 0.0), "weights.gamma_shape", minimum=0.0, error=E),
+        beta=check_scalar(
+            w.get("beta", 1.0), "weights.beta", minimum=0.0, strict=True, error=_FileScenarioError
+        ),
+        gamma_obstacle=check_scalar(
+            w.get("gamma_obstacle", 0.0), "weights.gamma_obstacle", minimum=0.0, error=_FileScenarioError
+        ),
+        gamma_shape=check_scalar(
+            w.get("gamma_shape", 0.0), "weights.gamma_shape", minimum=0.0, error=_FileScenarioError
+        ),
         lambda_center=check_scalar(
-            w.get("lambda_center", 1000.0), "weights.lambda_center", minimum=0.0, strict=True, error=E
+            w.get("lambda_center", 1000.0),
+            "weights.lambda_center",
+            minimum=0.0,
+            strict=True,
+            error=_FileScenarioError,
         ),
         lambda_shape=check_scalar(
-            w.get("lambda_shape", 1000.0), "weights.lambda_shape", minimum=0.0, strict=True, error=E
+            w.get("lambda_shape", 1000.0),
+            "weights.lambda_shape",
+            minimum=0.0,
+            strict=True,
+            error=_FileScenarioError,
         ),
     )
 
@@ -334,13 +371,23 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
         where_named = f"{where}" if "name" not in ob else f"{where} ('{name}')"
         obstacles.append(
             Obstacle(
-                center=check_vector(need(ob, "center", where), f"{where_named}.center", n, error=E),
-                configuration=check_spd(
-                    need(ob, "configuration", where), f"{where_named}.configuration", n, error=E
+                center=check_vector(
+                    need(ob, "center", where), f"{where_named}.center", n, error=_FileScenarioError
                 ),
-                velocity=check_vector(ob.get("velocity", [0.0] * n), f"{where_named}.velocity", n, error=E),
+                configuration=check_spd(
+                    need(ob, "configuration", where),
+                    f"{where_named}.configuration",
+                    n,
+                    error=_FileScenarioError,
+                ),
+                velocity=check_vector(
+                    ob.get("velocity", [0.0] * n), f"{where_named}.velocity", n, error=_FileScenarioError
+                ),
                 gamma=check_scalar(
-                    ob.get("gamma", weights.gamma_obstacle), f"{where_named}.gamma", minimum=0.0, error=E
+                    ob.get("gamma", weights.gamma_obstacle),
+                    f"{where_named}.gamma",
+                    minimum=0.0,
+                    error=_FileScenarioError,
                 ),
                 name=name,
             )
@@ -353,14 +400,16 @@ def scenario_from_dict(data: Any, label: str = "scenario", default_name: str = "
         value = c.get(key, default)
         if value is None or (isinstance(value, str) and value.strip().lower() in {"inf", ".inf"}):
             return math.inf
-        return check_scalar(value, f"constraints.{key}", minimum=0.0, strict=strict, allow_inf=True, error=E)
+        return check_scalar(
+            value, f"constraints.{key}", minimum=0.0, strict=strict, allow_inf=True, error=_FileScenarioError
+        )
 
     constraints = Constraints(
         mu=bound("mu", math.inf, True),
         nu=bound("nu", math.inf, True),
-        r_min=check_scalar(c.get("r_min", 0.0), "constraints.r_min", minimum=0.0, error=E),
+        r_min=check_scalar(c.get("r_min", 0.0), "constraints.r_min", minimum=0.0, error=_FileScenarioError),
         r_max=bound("r_max", math.inf, True),
-        delta=check_scalar(c.get("delta", 0.0), "constraints.delta", minimum=0.0, error=E),
+        delta=check_scalar(c.get("delta", 0.0), "constraints.delta", minimum=0.0, error=_FileScenarioError),
     )
     if constraints.r_min > constraints.r_max:
         raise fail("constraints.r_min", f"greater than r_max ({constraints.r_min:g} > {constraints.r_max:g})")
