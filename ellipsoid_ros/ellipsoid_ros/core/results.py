@@ -43,7 +43,7 @@ class Trajectory:
     @property
     def Q(self) -> FloatArray:
         """Configuration matrices ``Q_k = X_k X_kᵀ``, shape ``(N + 1, n, n)``."""
-        Q = np.einsum("kij,klj->kil", self.X, self.X)
+        Q: FloatArray = np.einsum("kij,klj->kil", self.X, self.X)
         return 0.5 * (Q + np.swapaxes(Q, 1, 2))
 
     @property
