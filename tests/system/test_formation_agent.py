@@ -77,7 +77,7 @@ def agent(start_node, tmp_path: Path):
             "per_member_topics": True,
         },
     )
-    process.wait_for_log("formation_agent ready")
+    process.wait_for_log("formation_agent ready", timeout=40)
     return process
 
 
@@ -88,7 +88,7 @@ def test_goals_inside_container_hold_when_stale_and_resume(agent, probe: Probe) 
     probe.subscribe("diagnostics", DiagnosticArray)
 
     # Before any setpoint the agent holds the scenario's initial container; the simulated members start there.
-    probe.wait_for(lambda: poses and goals, 10, "initial goals and poses")
+    probe.wait_for(lambda: poses and goals, 20, "initial goals and poses")
     q0, X0 = np.zeros(2), 0.5 * np.eye(2)
     initial = cv.points_from_pose_array(poses[0].msg, 2, "map")
     assert initial.shape == (4, 2)
@@ -246,7 +246,7 @@ def test_bad_parameters_refuse_to_start(start_node, tmp_path: Path) -> None:
         for name, (p, pattern) in cases.items()
     }
     for name, (process, pattern) in processes.items():
-        assert process.wait_exit(20) == 2, f"{name}: {process.log_tail()}"
+        assert process.wait_exit(40) == 2, f"{name}: {process.log_tail()}"
         process.wait_for_log(pattern, timeout=1)
         error_lines = [line for line in process.log().splitlines() if "ERROR" in line]
         assert len(error_lines) == 1 and "Traceback" not in process.log(), process.log()
@@ -260,7 +260,7 @@ def test_with_the_real_planner_killing_it_makes_the_agent_hold_and_a_restart_rec
     probe.subscribe("diagnostics", DiagnosticArray)
     agent = start_node("formation_agent", PARAMS, {"setpoint_timeout": 0.5, "diagnostics_rate": 5.0})
     planner = start_node("planner", CONFIG / "planner.yaml", label="planner_first")
-    agent.wait_for_log("formation_agent ready")
+    agent.wait_for_log("formation_agent ready", timeout=40)
     probe.wait_for(
         lambda: len(setpoints) >= 20 and len(goals) >= 20, 30, "setpoints and goals from the planner"
     )

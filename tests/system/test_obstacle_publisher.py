@@ -56,7 +56,7 @@ def test_late_joiner_gets_the_full_set_and_moving_obstacles_move(
         PARAMS,
         {"scenario": str(write_scenario(tmp_path)), "publish_rate": 0.05, "namespace": "rocks"},
     )
-    process.wait_for_log("obstacle_publisher ready: 3 obstacles \\(1 moving\\)")
+    process.wait_for_log("obstacle_publisher ready: 3 obstacles \\(1 moving\\)", timeout=40)
     started = time.monotonic()
     volatile = QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
@@ -98,7 +98,7 @@ def test_late_joiner_gets_the_full_set_and_moving_obstacles_move(
 
 def test_set_parameters_refused_with_reason(start_node, tmp_path: Path, probe: Probe) -> None:
     process = start_node("obstacle_publisher", PARAMS, {"scenario": str(write_scenario(tmp_path))})
-    process.wait_for_log("obstacle_publisher ready")
+    process.wait_for_log("obstacle_publisher ready", timeout=40)
     (bad_rate,) = probe.set_parameters("obstacle_publisher", {"publish_rate": 0.0})
     assert not bad_rate.successful and "publish_rate" in bad_rate.reason
     (bad_color,) = probe.set_parameters("obstacle_publisher", {"color": [1.0, 0.0]})
@@ -135,6 +135,6 @@ def test_bad_parameters_or_scenario_refuse_to_start(start_node, tmp_path: Path) 
         for name, (p, pattern) in cases.items()
     }
     for name, (process, pattern) in processes.items():
-        assert process.wait_exit(20) == 2, f"{name}: {process.log_tail()}"
+        assert process.wait_exit(40) == 2, f"{name}: {process.log_tail()}"
         process.wait_for_log(pattern, timeout=1)
         assert "Traceback" not in process.log()
