@@ -22,7 +22,10 @@ ellipsoid_planner:
     setpoint_lookahead: 0.0         # seconds ahead of the state the setpoint is (>= one period with feedback)
     layout: []                     # members' body coordinates, flat (x1, y1, x2, y2, ...); needed with use_feedback
     tube_markers: 12                # ellipses drawn along the planned tube in container/markers
-    obstacle_wait: 2.0              # with a scenario target: seconds the first plan waits for `obstacles`
+    # With a target in the scenario, the manoeuvre starts once the first `obstacles` message is
+    # in and container/setpoint has `start_subscribers` subscribers, or after `start_wait` seconds.
+    start_wait: 2.0
+    start_subscribers: 1
     # target_tolerance:             # the target set M of a target from the topic (default: the scenario's)
     #   center: 0.05
     #   configuration: 0.05

@@ -64,6 +64,9 @@ class NodeSpec:
         return args
 
 
+#: Executables that subscribe to ``container/setpoint``.
+SETPOINT_SUBSCRIBERS = ("formation_agent", "recorder")
+
 #: The parameter file of each executable, in ``config/``.
 PARAMS_FILES = {
     "planner": "planner.yaml",
@@ -94,6 +97,11 @@ def demo_nodes(scenario_path: Path, method: str | None, run_dir: Path, record: s
     # Recording: the run folder is the rosbag2 folder (metadata.yaml + <folder>_0.mcap beside
     # logs/ and figures/). The recorder starts first and stops last, so it sees the whole run.
     nodes.insert(0, NodeSpec("recorder", _params_file("recorder"), {"output": str(run_dir.resolve())}))
+    # The manoeuvre starts when everyone who follows it listens: the demo's probe, the agent, the recorder.
+    planner_parameters["start_subscribers"] = 1 + sum(
+        spec.executable in SETPOINT_SUBSCRIBERS for spec in nodes
+    )
+    planner_parameters["start_wait"] = 15.0
     return nodes
 
 

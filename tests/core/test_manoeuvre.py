@@ -295,3 +295,42 @@ def test_a_parameter_change_replans_at_once_from_the_current_state() -> None:
     assert request is not None and request.reasons == ("parameters",)
     assert request.scenario.weights.alpha == 5.0 and request.t_final == 2.0
     np.testing.assert_allclose(request.scenario.q0, m.q)
+
+
+class GridPolicy:
+    """Piecewise constant on a grid, as the solvers' policies are: ``u = −k_i (q − q_T)`` on step ``i``."""
+
+    def __init__(self, t0: float, h: float, target: Target) -> None:
+        self.t0, self.h, self.target = t0, h, target
+
+    def gain(self, t: float) -> float:
+        return 0.5 + math.floor((t - self.t0) / self.h + 1e-9) * 0.05
+
+    def control(self, t: float, q: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = self.gain(t)
+        return -k * (q - self.target.center), -k * (X - self.target.shape)
+
+
+@pytest.mark.parametrize("grid_substeps", [True, False])
+def test_ticks_at_any_times_follow_the_plans_own_closed_loop(grid_substeps: bool) -> None:
+    options = dataclasses.replace(OPTIONS, grid_substeps=grid_substeps)
+    m = Manoeuvre(make_scenario(), options)
+    request = m.next_request(0.0)
+    assert request is not None
+    s = request.scenario
+    policy = GridPolicy(s.t0, s.h, s.require_target())
+    m.accept(request, fake_result(request, policy))
+    q, X = s.q0.copy(), s.X0.copy()
+    for k in range(s.steps):  # A = 0, B = I: the exact step is x + h w
+        u, U = policy.control(s.t0 + k * s.h, q, X)
+        q, X = q + s.h * u, X + s.h * U
+    ticks = np.cumsum(np.random.default_rng(7).uniform(0.005, 0.045, size=200))
+    for t in np.concatenate([[0.0], ticks[ticks < 2.2]]):
+        m.tick(float(t))
+    assert m.terminal_state is not None
+    error = float(np.linalg.norm(m.terminal_state[0] - q))
+    if grid_substeps:
+        assert error < 1e-12
+    else:
+        # Holding a tick's controls across grid points is not the plan's loop, but close to it.
+        assert 1e-4 < error < 0.1

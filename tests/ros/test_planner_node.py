@@ -82,7 +82,7 @@ def node() -> Iterator[PlannerNode]:
         context=context,
         parameter_overrides=[
             Parameter("scenario", value=str(SCENARIO)),
-            Parameter("obstacle_wait", value=30.0),  # keep the solver idle: only the callbacks are tested
+            Parameter("start_wait", value=30.0),  # keep the solver idle: only the callbacks are tested
         ],
     )
     try:

@@ -100,7 +100,7 @@ def watch(probe: Any) -> Any:
 
 def test_setpoints_arrive_at_the_publish_rate(tmp_path: Path, start_node: Any, watch: Any) -> None:
     scenario = write_scenario(tmp_path)
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario), "obstacle_wait": 0.0})
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario), "start_wait": 0.0})
     setpoints = watch.received["container/setpoint"]
     watch.wait_for(lambda: len(setpoints) >= 5, 30.0, "the first setpoints")
     first = len(setpoints)
@@ -127,10 +127,10 @@ def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the
     rock = ([2.0, 2.6], ROCK_Q)
     scenario_path = write_scenario(tmp_path)
     watch.publish("obstacles", obstacle_array(rock))  # latched: the planner gets it when it joins
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "obstacle_wait": 10.0})
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "start_wait": 10.0})
     watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
     status = planner_status(watch)
-    # The first plan, for the target, already had the rock (the obstacle_wait at start-up).
+    # The first plan, for the target, already had the rock (the start_wait at start-up).
     assert status["obstacles"] == "1" and status["plan_id"] == "0" and "target" in status["plan_reason"]
     states = decoded(watch.received["container/setpoint"])
     clear = [clearance(q, X, *rock) for _, _, q, X in states]
@@ -157,7 +157,7 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
 
     watch.publish("obstacles", obstacle_array())  # an empty set: plan at once
     start_node(
-        "planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2, "obstacle_wait": 0.0}
+        "planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2, "start_wait": 0.0}
     )
     setpoints = watch.received["container/setpoint"]
 

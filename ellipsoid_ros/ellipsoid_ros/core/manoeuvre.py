@@ -17,7 +17,8 @@ Semantics (ARCHITECTURE, planner):
   ``replan_period``; changes in between are coalesced into the next one.
 - Between ticks the container state is propagated exactly (zero-order hold,
   :func:`~ellipsoid_ros.core.dynamics.discretize`) with the controls held from
-  the last tick, unless a measured state is given (feedback).
+  the last tick, and renewed at the plan's grid points on the way
+  (``grid_substeps``), unless a measured state is given (feedback).
 - After ``t_final`` the manoeuvre holds: the target when the container reached
   the target set ``M`` (MATH §3), otherwise the state it ended in.
 """
@@ -145,6 +146,11 @@ class ManoeuvreOptions:
     min_remaining : float
         No replan when less than this remains before ``t_final``.
     min_steps : int
+    grid_substeps : bool
+        Between two ticks, also apply the feedback law at the plan's grid points
+        (the plan's own zero-order hold), so the propagated container follows the
+        plan's closed loop whatever the tick rate; otherwise the controls of a tick
+        are held until the next tick.
     """
 
     horizon: float
@@ -153,6 +159,7 @@ class ManoeuvreOptions:
     geometry_tolerance: float = 1e-6
     min_remaining: float = 0.05
     min_steps: int = 5
+    grid_substeps: bool = True
 
 
 @dataclass
@@ -206,6 +213,7 @@ class Manoeuvre:
         #: The state at ``t_final``, before the hold (``None`` until then).
         self.terminal_state: tuple[FloatArray, FloatArray] | None = None
         self._discretized: dict[float, tuple[FloatArray, FloatArray]] = {}
+        self._controls_cell: tuple[int, int] | None = None
         if start_with_target and base.target is not None:
             self.set_target(base.target, base.t0)
 
@@ -384,9 +392,10 @@ class Manoeuvre:
             self._zero_controls()
             return self._command(t, q, X)
         if self.plan is not None:
-            u, U = self.plan.result.policy.control(t, self.q, self.X)
-            self.u = np.asarray(u, dtype=np.float64).reshape(self.base.m)
-            self.U = np.asarray(U, dtype=np.float64).reshape(self.base.m, self.base.n)
+            fresh_state = measured is not None or not self.options.grid_substeps
+            if fresh_state or self._cell(t) != self._controls_cell:
+                self._apply_policy(t)
+            # else: the controls of this grid step are already in force (from its grid point)
         else:
             self._zero_controls()
         if lookahead > 0.0:
@@ -409,6 +418,7 @@ class Manoeuvre:
         )
 
     def _zero_controls(self) -> None:
+        self._controls_cell = None
         self.u = np.zeros(self.base.m)
         self.U = np.zeros((self.base.m, self.base.n))
 
@@ -418,20 +428,48 @@ class Manoeuvre:
             self.t = t
             return
         if self.t_final is not None and self.plan is not None and t >= self.t_final:
-            if self.t_final > self.t:
-                self._propagate(self.t_final - self.t)
+            self._propagate_to(self.t_final)
             self.t = t
             self._enter_hold()
             return
-        if t > self.t:
-            self._propagate(t - self.t)
+        self._propagate_to(t)
         self.t = t
 
-    def _propagate(self, dt: float) -> None:
+    def _propagate_to(self, t_end: float) -> None:
+        """Exact steps from ``self.t`` to ``t_end``; with ``grid_substeps`` the feedback law is applied
+        afresh at every grid point of the plan on the way, as the plan's own closed loop does."""
         if self.plan is None and self.target is None:
+            self.t = max(self.t, t_end)
             return  # idle: nothing moves (controls are zero; with A != 0 the plant would drift)
-        A_d, B_d = self._discretize(dt)
-        self.q, self.X = step_exact(A_d, B_d, self.q, self.X, self.u, self.U)
+        while t_end - self.t > 1e-12:
+            stop = t_end
+            grid = (
+                self.plan.request.scenario if self.plan is not None and self.options.grid_substeps else None
+            )
+            if grid is not None:
+                k = math.floor((self.t - grid.t0) / grid.h + 1e-9) + 1
+                next_point = grid.t0 + k * grid.h
+                if next_point < t_end - 1e-9:
+                    stop = next_point
+            A_d, B_d = self._discretize(stop - self.t)
+            self.q, self.X = step_exact(A_d, B_d, self.q, self.X, self.u, self.U)
+            self.t = stop
+            if stop < t_end and self.plan is not None:
+                self._apply_policy(stop)
+
+    def _cell(self, t: float) -> tuple[int, int] | None:
+        """``(plan id, grid step)`` at time ``t`` (``None`` without a plan or without grid substeps)."""
+        if self.plan is None or not self.options.grid_substeps:
+            return None
+        grid = self.plan.request.scenario
+        return self.plan.request.id, math.floor((t - grid.t0) / grid.h + 1e-9)
+
+    def _apply_policy(self, t: float) -> None:
+        assert self.plan is not None
+        self._controls_cell = self._cell(t)
+        u, U = self.plan.result.policy.control(t, self.q, self.X)
+        self.u = np.asarray(u, dtype=np.float64).reshape(self.base.m)
+        self.U = np.asarray(U, dtype=np.float64).reshape(self.base.m, self.base.n)
 
     def _discretize(self, dt: float) -> tuple[FloatArray, FloatArray]:
         # Ticks repeat the same few intervals; cache on a rounded key.

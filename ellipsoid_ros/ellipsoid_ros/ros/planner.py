@@ -68,7 +68,8 @@ class PlannerConfig:
     setpoint_lookahead: float
     layout: tuple[float, ...]
     tube_markers: int
-    obstacle_wait: float
+    start_wait: float
+    start_subscribers: int
     target_tolerance_center: float
     target_tolerance_configuration: float
 
@@ -165,6 +166,11 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
             f"parameter 'layout': use_feedback needs the members' body coordinates, at least {n + 1} members "
             f"({n} numbers each), got {len(layout)} numbers"
         )
+    start_subscribers = values["start_subscribers"]
+    if isinstance(start_subscribers, bool) or not isinstance(start_subscribers, int) or start_subscribers < 0:
+        raise ParameterError(
+            f"parameter 'start_subscribers': expected an integer >= 0, got {start_subscribers!r}"
+        )
     tube = values["tube_markers"]
     if isinstance(tube, bool) or not isinstance(tube, int) or tube < 0:
         raise ParameterError(f"parameter 'tube_markers': expected an integer >= 0, got {tube!r}")
@@ -192,7 +198,8 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         setpoint_lookahead=_number(values, "setpoint_lookahead", minimum=0.0),
         layout=layout,
         tube_markers=tube,
-        obstacle_wait=_number(values, "obstacle_wait", minimum=0.0),
+        start_wait=_number(values, "start_wait", minimum=0.0),
+        start_subscribers=start_subscribers,
         target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
         target_tolerance_configuration=_number(
             values, "target_tolerance.configuration", minimum=0.0, strict=True
@@ -219,7 +226,8 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "setpoint_lookahead": 0.0,
         "layout": [],
         "tube_markers": 12,
-        "obstacle_wait": 2.0,
+        "start_wait": 2.0,
+        "start_subscribers": 1,
         "target_tolerance.center": target.tolerance_center if target else 0.05,
         "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
     }
@@ -511,10 +519,23 @@ class PlannerNode(Node):
                         self._last_solve["certified"] = result.certificate.certified
 
     def _startup_wait(self) -> float:
-        """Seconds the first plan still waits for the first ``obstacles`` message (``obstacle_wait``)."""
-        if self._clock_started or self._obstacles_seen:
+        """Seconds the first plan still waits (``start_wait`` at most).
+
+        With a target in the scenario the manoeuvre starts when the first ``obstacles``
+        message is in and ``container/setpoint`` has ``start_subscribers`` subscribers
+        (the formation agent, a recorder), so nobody misses its beginning.
+        """
+        if self._clock_started:
             return 0.0
-        return self._created + self.config.obstacle_wait - time.monotonic()
+        remaining = self._created + self.config.start_wait - time.monotonic()
+        if remaining <= 0.0:
+            return 0.0
+        # Matched subscriptions of the publisher itself, not the graph's count, which can run ahead
+        # of the endpoint match (a setpoint sent in between would be lost to that subscriber).
+        matched = self._pub_setpoint.get_subscription_count()
+        if self._obstacles_seen and matched >= self.config.start_subscribers:
+            return 0.0
+        return min(remaining, 0.05)
 
     # ------------------------------------------------------------------ outputs
 
