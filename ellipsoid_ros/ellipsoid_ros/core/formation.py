@@ -72,7 +72,7 @@ def _seed_points(count: int, n: int) -> FloatArray:
     points: list[FloatArray] = []
     i = 0
     while len(points) < count:
-        candidate = 2.0 * ((0.5 + alpha * (i + 1)) % 1.0) - 1.0
+        candidate = np.asarray(2.0 * ((0.5 + alpha * (i + 1)) % 1.0) - 1.0, dtype=np.float64)
         if candidate @ candidate <= 1.0:
             points.append(candidate)
         i += 1
@@ -261,8 +261,8 @@ def estimate_container(points: FloatArray, layout: FloatArray) -> tuple[FloatArr
             f"layout: estimating the container needs {n + 1} affinely independent body coordinates "
             f"(got {L.shape[0]} members of rank {np.linalg.matrix_rank(M) - 1} in {n}-D)"
         )
-    solution, *_ = np.linalg.lstsq(M, Y, rcond=None)
+    solution = np.asarray(np.linalg.lstsq(M, Y, rcond=None)[0], dtype=np.float64)
     q = solution[0]
-    X = solution[1:].T
+    X = np.ascontiguousarray(solution[1:].T)
     check_shape_factor(X, "estimated shape", n)
     return q, X
