@@ -87,6 +87,9 @@ def test_required_r_min_formula() -> None:
     assert fm.required_r_min(np.zeros((1, 2)), 0.1) == pytest.approx(0.1)
     assert fm.required_r_min(np.array([[1.0, 0.0], [0.0, 0.0]]), 0.1) == math.inf
     assert fm.required_r_min(np.array([[0.1, 0.0], [0.1, 0.0]]), 0.1) == math.inf
+    # point members (ρ = 0) may sit on the unit sphere; only the gap δ_m then matters
+    assert fm.required_r_min(np.array([[1.0, 0.0], [-1.0, 0.0]]), 0.0, 0.1) == pytest.approx(0.05)
+    assert fm.best_margin(4, 2, 0.0, 0.0) == 0.0
 
 
 @settings(max_examples=40, deadline=None)

@@ -153,7 +153,10 @@ def required_r_min(layout: FloatArray, rho: float, delta_m: float = 0.0) -> floa
     rho = check_scalar(rho, "member_radius", minimum=0.0)
     delta_m = check_scalar(delta_m, "separation_margin", minimum=0.0)
     outer = float(np.max(np.linalg.norm(L, axis=1)))
-    inside = math.inf if outer >= 1.0 else rho / (1.0 - outer)
+    if rho == 0.0:  # points need only be in the unit ball
+        inside = 0.0 if outer <= 1.0 else math.inf
+    else:
+        inside = math.inf if outer >= 1.0 else rho / (1.0 - outer)
     separation = min_separation(L)
     if L.shape[0] < 2:
         apart = 0.0
@@ -169,12 +172,12 @@ def best_margin(count: int, dimension: int, rho: float, delta_m: float = 0.0) ->
 
     With the unit layout's closest pair at distance ``d₁`` and scale ``s = 1 − margin``,
     the two terms ``(2ρ + δ_m)/(s d₁)`` and ``ρ/(1 − s)`` are equal at
-    ``s = (2ρ + δ_m) / (2ρ + δ_m + ρ d₁)``.
+    ``s = (2ρ + δ_m) / (2ρ + δ_m + ρ d₁)``. With ``ρ = 0`` the margin is 0.
     """
-    rho = check_scalar(rho, "member_radius", minimum=0.0, strict=True)
+    rho = check_scalar(rho, "member_radius", minimum=0.0)
     delta_m = check_scalar(delta_m, "separation_margin", minimum=0.0)
     unit = generate_layout(count, dimension, 0.0)
-    if count == 1:
+    if count == 1 or rho == 0.0:  # points on the unit sphere are then as good as any
         return 0.0
     d1 = min_separation(unit)
     s = (2.0 * rho + delta_m) / (2.0 * rho + delta_m + rho * d1)
@@ -198,8 +201,8 @@ def check_layout(layout: FloatArray, rho: float, r_min: float, delta_m: float = 
     r_min = check_scalar(r_min, "r_min", minimum=0.0)
     warnings: list[str] = []
     norms = np.linalg.norm(L, axis=1)
-    for i in np.flatnonzero(norms >= 1.0):
-        warnings.append(f"member {i}: body coordinates on or outside the unit sphere (norm {norms[i]:.3g})")
+    for i in np.flatnonzero(norms > 1.0):  # on the sphere is only unsafe with ρ > 0: the r_min rule says so
+        warnings.append(f"member {i}: body coordinates outside the unit ball (norm {norms[i]:.3g})")
     d = np.linalg.norm(L[:, None, :] - L[None, :, :], axis=2)
     for i, j in zip(*np.nonzero(np.triu(d == 0.0, k=1)), strict=True):
         warnings.append(f"members {i} and {j}: same body coordinates")

@@ -123,9 +123,7 @@ class FormationAgent(Node):
         else:
             margin = p["layout_margin"]
             if margin == 0.0:
-                margin = best_margin(
-                    p["member_count"], self.n, max(p["member_radius"], 1e-9), p["separation_margin"]
-                )
+                margin = best_margin(p["member_count"], self.n, p["member_radius"], p["separation_margin"])
             self.layout = generate_layout(p["member_count"], self.n, margin)
         self.refusals = RefusalLog(self.get_logger())
         self.safety_warnings: list[str] = []
