@@ -292,6 +292,28 @@ def test_moving_obstacle_crossing_between_samples_is_caught() -> None:
     assert "obstacle 'bird'" in certificate.failures[0]
 
 
+def test_container_flattened_to_a_segment_is_checked_without_nan() -> None:
+    # X passes through diag(0.5, 0) at t = 0.5 (allowed: r_min absent); the clearance to a ball
+    # above the path grows while it is flat. Nothing may turn into NaN and pass as clear.
+    s = scenario(
+        time={"steps": 10},
+        target={"center": [4, 0], "configuration": [[0.25, 0], [0, 0.25]]},
+        obstacles=[{"name": "lid", "center": [2.0, 0.9], "configuration": [[0.09, 0], [0, 0.09]]}],
+        constraints={"r_min": 0.0, "nu": math.inf, "delta": 0.05},
+    )
+    u = np.tile([4.0, 0.0], (10, 1))
+    U = np.zeros((10, 2, 2))
+    U[:5] = np.diag([0.0, -1.0])  # the y axis shrinks from 0.5 to 0 by t = 0.5 ...
+    U[5:] = np.diag([0.0, 1.0])  # ... and grows back
+    trajectory = rollout(s, u, U)
+    assert np.linalg.svd(trajectory.X[5], compute_uv=False)[-1] == pytest.approx(0.0, abs=1e-15)
+    certificate = certify(s, trajectory)
+    assert math.isfinite(certificate.min_clearance)
+    brute = brute_clearance(s, trajectory, 400)
+    assert brute - 1e-6 <= certificate.min_clearance <= brute + 1e-12
+    assert certificate.certified == (brute >= 0.05)
+
+
 # ----------------------------------------------------------------------------- soundness with A ≠ 0
 
 

@@ -245,6 +245,21 @@ def test_deep_overlap_with_many_local_optima_is_found_exactly(n: int) -> None:
         assert -result.value == pytest.approx(refined, abs=1e-8)
 
 
+@pytest.mark.parametrize("n", [2, 3])
+def test_degenerate_ellipsoids_give_finite_exact_values(n: int) -> None:
+    # A segment (X = diag(1, 0, ...)) and a point against a ball of radius 0.5: plain geometry.
+    segment = np.zeros((n, n))
+    segment[0, 0] = 1.0
+    up = np.eye(n)[1]
+    assert signed_distance(np.zeros(n), segment, 2.0 * up, 0.25 * np.eye(n)).value == pytest.approx(1.5)
+    assert signed_distance(np.zeros(n), segment, 0.4 * up, 0.25 * np.eye(n)).value == pytest.approx(-0.1)
+    point = signed_distance(np.zeros(n), np.zeros((n, n)), 2.0 * up, 0.25 * np.eye(n))
+    assert point.value == pytest.approx(1.5)
+    np.testing.assert_allclose(point.direction, -up, atol=1e-9)
+    batch = signed_distances(np.zeros((2, n)), segment, np.array([2.0 * up, 0.4 * up]), 0.25 * np.eye(n))
+    np.testing.assert_allclose(batch.values, [1.5, -0.1], atol=1e-9)
+
+
 def test_signed_distance_of_concentric_balls_in_4d() -> None:
     result = signed_distance(np.zeros(4), 0.25 * np.eye(4), np.zeros(4), np.eye(4))
     assert result.value == pytest.approx(-1.5, abs=1e-12)

@@ -158,8 +158,10 @@ def _evaluate(
             obstacle.configuration,
             directions=None if warm is None else warm[b],
         )
-        sd[b] = batch.values
-        direction[b] = batch.directions
+        # never let a non-finite number pass as "clear": it counts as a collision
+        sd[b] = np.where(np.isfinite(batch.values), batch.values, -np.inf)
+        good = np.all(np.isfinite(batch.directions), axis=1, keepdims=True)
+        direction[b] = np.where(good, batch.directions, np.eye(n)[0])
     return _Points(
         t=t,
         step=step,
@@ -232,7 +234,8 @@ def _bound_pieces(scenario: Scenario, path: _Path, points: _Points, a: np.ndarra
                 _support_margin(scenario, points, a, l, o), _support_margin(scenario, points, b, l, o)
             )
             best = np.maximum(best, low)
-        clearance[o] = best - eps_q - eps_X
+        bound = best - eps_q - eps_X
+        clearance[o] = np.where(np.isnan(bound), -np.inf, bound)
     return _Pieces(a=a, b=b, size_max=size_max, size_min=size_min, clearance=clearance)
 
 

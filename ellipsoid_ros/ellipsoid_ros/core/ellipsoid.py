@@ -83,6 +83,7 @@ _MAX_ITERATIONS = 60
 _MAX_STEP = 0.6  # radians per Newton step: keeps the retraction well inside a hemisphere
 _ARMIJO = 1e-4
 _ROUNDING = 8.0 * np.finfo(np.float64).eps
+_TINY = 1e-300  # floor under lᵀQl: a degenerate (positive semidefinite) Q gives finite values
 _GRID_2D = 128
 _GRID_3D = 400
 _MULTI_STARTS = 4  # discrete local maxima refined per problem in n ≥ 3
@@ -338,8 +339,8 @@ def _eval_2d(
     s2 = 2.0 * c * s
     v1 = p1[0] + p1[1] * c2 + p1[2] * s2
     v2 = p2[0] + p2[1] * c2 + p2[2] * s2
-    r1 = math.sqrt(v1)
-    r2 = math.sqrt(v2)
+    r1 = math.sqrt(max(v1, _TINY))
+    r2 = math.sqrt(max(v2, _TINY))
     d1 = (p1[2] * c2 - p1[1] * s2) / r1  # s'
     d2 = (p2[2] * c2 - p2[1] * s2) / r2
     dd1 = (-2.0 * (v1 - p1[0]) - d1 * d1) / r1  # s''
@@ -358,8 +359,8 @@ def _value_2d(
     return (
         dx * c
         + dy * s
-        - math.sqrt(p1[0] + p1[1] * c2 + p1[2] * s2)
-        - math.sqrt(p2[0] + p2[1] * c2 + p2[2] * s2)
+        - math.sqrt(max(p1[0] + p1[1] * c2 + p1[2] * s2, _TINY))
+        - math.sqrt(max(p2[0] + p2[1] * c2 + p2[2] * s2, _TINY))
     )
 
 
@@ -406,7 +407,7 @@ def _signed_distance_2d(
     a2, b2, e2 = float(Q2[0, 0]), 0.5 * float(Q2[0, 1] + Q2[1, 0]), float(Q2[1, 1])
     p1 = (0.5 * (a1 + e1), 0.5 * (a1 - e1), b1)
     p2 = (0.5 * (a2 + e2), 0.5 * (a2 - e2), b2)
-    scale = math.hypot(dx, dy) + math.sqrt(a1 + e1) + math.sqrt(a2 + e2)
+    scale = math.hypot(dx, dy) + math.sqrt(max(a1 + e1, _TINY)) + math.sqrt(max(a2 + e2, _TINY))
     if direction is not None:
         theta0 = math.atan2(float(direction[1]), float(direction[0]))
     else:
@@ -415,7 +416,8 @@ def _signed_distance_2d(
     if not f > 0.0:
         # Touching or overlapping: the maximum over the circle may not be the local one.
         grid = _sphere_grid(2)[0]
-        values = grid @ d - np.sqrt(_quadratic_forms(grid, Q1)) - np.sqrt(_quadratic_forms(grid, Q2))
+        values = grid @ d - np.sqrt(np.maximum(_quadratic_forms(grid, Q1), 0.0))
+        values -= np.sqrt(np.maximum(_quadratic_forms(grid, Q2), 0.0))
         local = np.flatnonzero((values >= np.roll(values, 1)) & (values >= np.roll(values, -1)))
         starts = [math.atan2(float(grid[j, 1]), float(grid[j, 0])) for j in local]
         starts.append(math.atan2(dy, dx))
@@ -451,8 +453,8 @@ def _ascend_nd(
     slack = _ROUNDING * scale
     a1 = Q1 @ l
     a2 = Q2 @ l
-    s1 = math.sqrt(float(l @ a1))
-    s2 = math.sqrt(float(l @ a2))
+    s1 = math.sqrt(max(float(l @ a1), _TINY))
+    s2 = math.sqrt(max(float(l @ a2), _TINY))
     f = float(l @ d) - s1 - s2
     bordered = np.zeros((n + 1, n + 1))
     rhs = np.zeros(n + 1)
@@ -490,8 +492,8 @@ def _ascend_nd(
             trial /= math.sqrt(float(trial @ trial))
             b1 = Q1 @ trial
             b2 = Q2 @ trial
-            u1 = math.sqrt(float(trial @ b1))
-            u2 = math.sqrt(float(trial @ b2))
+            u1 = math.sqrt(max(float(trial @ b1), _TINY))
+            u2 = math.sqrt(max(float(trial @ b2), _TINY))
             ft = float(trial @ d) - u1 - u2
             if ft >= f + _ARMIJO * t * slope - slack:
                 break
@@ -506,7 +508,8 @@ def _signed_distance_nd(
     d: FloatArray, Q1: FloatArray, Q2: FloatArray, direction: FloatArray | None
 ) -> SignedDistance:
     n = d.shape[0]
-    scale = float(np.linalg.norm(d)) + math.sqrt(float(np.trace(Q1))) + math.sqrt(float(np.trace(Q2)))
+    scale = float(np.linalg.norm(d)) + math.sqrt(max(float(np.trace(Q1)), _TINY))
+    scale += math.sqrt(max(float(np.trace(Q2)), _TINY))
     dn = float(np.linalg.norm(d))
     toward = d / dn if dn > 0.0 else np.eye(n)[0]
     start = toward
@@ -557,7 +560,8 @@ def _sphere_grid(n: int) -> tuple[FloatArray, np.ndarray]:
 def _global_starts(d: FloatArray, Q1: FloatArray, Q2: FloatArray, count: int) -> list[FloatArray]:
     """Starts for the overlapping case: the ``count`` best discrete local maxima of ``f`` on the grid."""
     grid, neighbours = _sphere_grid(d.shape[0])
-    values = grid @ d - np.sqrt(_quadratic_forms(grid, Q1)) - np.sqrt(_quadratic_forms(grid, Q2))
+    values = grid @ d - np.sqrt(np.maximum(_quadratic_forms(grid, Q1), 0.0))
+    values -= np.sqrt(np.maximum(_quadratic_forms(grid, Q2), 0.0))
     local = np.flatnonzero(values >= values[neighbours].max(axis=1))
     best = local[np.argsort(-values[local])[:count]]
     return [grid[j].copy() for j in best]
@@ -611,7 +615,8 @@ def signed_distances(
     Q1 = np.broadcast_to(np.asarray(Q1s, dtype=np.float64), (K, n, n))
     Q2 = np.broadcast_to(np.asarray(Q2s, dtype=np.float64), (K, n, n))
     dn = np.linalg.norm(d, axis=1)
-    scale = dn + np.sqrt(np.trace(Q1, axis1=1, axis2=2)) + np.sqrt(np.trace(Q2, axis1=1, axis2=2))
+    scale = dn + np.sqrt(np.maximum(np.trace(Q1, axis1=1, axis2=2), _TINY))
+    scale += np.sqrt(np.maximum(np.trace(Q2, axis1=1, axis2=2), _TINY))
     toward = np.zeros((K, n))
     toward[:, 0] = 1.0
     moved = dn > 0.0
@@ -630,8 +635,8 @@ def signed_distances(
         dr, Q1r, Q2r = d[rows], Q1[rows], Q2[rows]
         values = (
             dr @ grid.T
-            - np.sqrt(np.einsum("gi,kij,gj->kg", grid, Q1r, grid))
-            - np.sqrt(np.einsum("gi,kij,gj->kg", grid, Q2r, grid))
+            - np.sqrt(np.maximum(np.einsum("gi,kij,gj->kg", grid, Q1r, grid), 0.0))
+            - np.sqrt(np.maximum(np.einsum("gi,kij,gj->kg", grid, Q2r, grid), 0.0))
         )
         local = values >= values[:, neighbours].max(axis=2)
         ranked = np.argsort(-np.where(local, values, -np.inf), axis=1)[:, :_MULTI_STARTS_BATCH]
@@ -650,6 +655,15 @@ def signed_distances(
         f[target] = fc[np.arange(rows.size), pick][better]
         s1[target] = s1c[flat[better]]
         s2[target] = s2c[flat[better]]
+    broken = np.flatnonzero(~(np.isfinite(f) & np.isfinite(l).all(axis=1)))
+    if broken.size:  # only with degenerate input: fall back to the best grid direction (a lower bound)
+        grid = _sphere_grid(n)[0]
+        for k in broken:
+            a = np.sqrt(np.maximum(_quadratic_forms(grid, Q1[k]), 0.0))
+            b = np.sqrt(np.maximum(_quadratic_forms(grid, Q2[k]), 0.0))
+            values = grid @ d[k] - a - b
+            j = int(np.nanargmax(values)) if np.isfinite(values).any() else 0
+            l[k], f[k], s1[k], s2[k] = grid[j], values[j], a[j], b[j]
     return SignedDistanceBatch(values=f, directions=l, supports=s1, other_supports=s2)
 
 
@@ -667,8 +681,8 @@ def _ascend_batch(
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         b1 = np.einsum("kij,kj->ki", Q1[rows], trial)
         b2 = np.einsum("kij,kj->ki", Q2[rows], trial)
-        u1 = np.sqrt(np.einsum("ki,ki->k", trial, b1))
-        u2 = np.sqrt(np.einsum("ki,ki->k", trial, b2))
+        u1 = np.sqrt(np.maximum(np.einsum("ki,ki->k", trial, b1), _TINY))
+        u2 = np.sqrt(np.maximum(np.einsum("ki,ki->k", trial, b2), _TINY))
         return np.einsum("ki,ki->k", trial, d[rows]) - u1 - u2, b1, b2, u1, u2
 
     everything = np.arange(K)
