@@ -34,6 +34,8 @@ __all__ = ["Replay", "main", "publisher_qos", "run_replay"]
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+#: The least history depth of a replayed volatile topic.
+REPLAY_MIN_DEPTH = 100
 
 
 def publisher_qos(topic: TopicInfo) -> QoSProfile:
@@ -47,6 +49,11 @@ def publisher_qos(topic: TopicInfo) -> QoSProfile:
             depth = qos_for(topic.name).depth
         except KeyError:
             depth = 1 if topic.transient_local else 10
+    if not topic.transient_local:
+        # a reliable writer drops what a slow reader has not acknowledged once its history is full;
+        # replay bursts faster than the original (rate > 1), so keep more (latched topics keep theirs:
+        # a late joiner should get what it would have got from the original publisher)
+        depth = max(depth, REPLAY_MIN_DEPTH)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
@@ -76,7 +83,7 @@ SPECS = [
     ParameterSpec(
         "wait_for_subscribers",
         0,
-        "before playing, wait until every publisher has this many matched subscriptions",
+        "before playing, wait until every volatile topic has this many matched subscriptions",
         check=at_least(0),
         read_only=True,
     ),
@@ -139,18 +146,22 @@ class Replay(Node):
             return
         deadline = time.monotonic() + self.wait_timeout
         while self._ok() and time.monotonic() < deadline:
-            if all(p.get_subscription_count() >= self.wait_for_subscribers for p in self._replayed.values()):
+            if not self._unmatched():
                 return
             time.sleep(0.02)
-        missing = [
-            n for n, p in self._replayed.items() if p.get_subscription_count() < self.wait_for_subscribers
-        ]
+        missing = self._unmatched()
         if missing:
             self.get_logger().warning(f"playing without enough subscribers on {', '.join(missing)}")
 
     def _unmatched(self) -> list[str]:
+        """Volatile topics with fewer matched subscriptions than wanted (latched ones reach late joiners)."""
         wanted = self.wait_for_subscribers
-        return [n for n, p in self._replayed.items() if p.get_subscription_count() < wanted]
+        topics = self.reader.topics
+        return [
+            n
+            for n, p in self._replayed.items()
+            if not topics[n].transient_local and p.get_subscription_count() < wanted
+        ]
 
     def _publish(self, message: RecordedMessage) -> None:
         publisher = self._replayed.get(message.topic)
