@@ -610,3 +610,42 @@ def test_moving_obstacle_enters_through_its_position_on_the_grid() -> None:
     np.testing.assert_allclose(a.p[-1], b.p[-1], atol=0)  # the terminal condition has no obstacle term
     r = solve_paper(moving, certify_result=False)
     assert r.value_at_t0 == pytest.approx(r.cost, rel=1e-11)
+
+
+# --------------------------------------------------------------------------- the two zoh implementations
+
+
+@pytest.mark.parametrize(
+    ("n", "m", "seed", "steps"), [(2, 2, 0, 100), (3, 2, 1, 257), (4, 3, 2, 64), (2, 1, 3, 1000)]
+)
+def test_log_depth_scan_agrees_with_the_plain_loop_to_rounding(n: int, m: int, seed: int, steps: int) -> None:
+    s = make_scenario(n=n, m=m, steps=steps, seed=seed, weights=Weights(1.0, 0.8, 0.0, 0.3, 1000.0, 500.0))
+    fast = solve_paper(s, certify_result=False)
+    slow = solve_paper(s, certify_result=False, zoh_scheme="sequential")
+    assert fast.details["zoh_scheme"] == "scan" and slow.details["zoh_scheme"] == "sequential"
+    a, b = fast.details["riccati"], slow.details["riccati"]
+    for name in ("P", "p", "S", "R", "K_center", "k_center", "K_shape", "k_shape"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.max(np.abs(x - y)) <= 1e-11 * np.max(np.abs(y)), name
+    for name in ("k", "m"):  # constants: rounding relative to the λ‖target‖² they start from
+        assert np.max(np.abs(getattr(a, name) - getattr(b, name))) <= 1e-12 * np.max(np.abs(getattr(b, name)))
+    np.testing.assert_allclose(fast.trajectory.q, slow.trajectory.q, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(fast.trajectory.U, slow.trajectory.U, rtol=0, atol=1e-10)
+    assert fast.cost == pytest.approx(slow.cost, rel=1e-12)
+
+
+def test_scan_steps_aside_when_it_cannot_vouch_for_its_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ellipsoid_ros.core import riccati
+
+    # An escape: some stage Hessian is not positive definite, so the scan declines and the loop
+    # reports the error (with the time of the first failure in backward time).
+    escaping = simple_scenario(lam=10.0, gammas=(16.0,), steps=100)
+    assert riccati._sweep_zoh_scan(riccati._data(escaping)) is None
+    # A residual check that nothing passes: the loop runs, and gives the loop's numbers.
+    s = make_scenario(n=3, m=2, steps=40)
+    reference = solve_paper(s, certify_result=False, zoh_scheme="sequential")
+    monkeypatch.setattr(riccati, "ZOH_SCAN_RTOL", -1.0)
+    r = solve_paper(s, certify_result=False)
+    assert r.details["zoh_scheme"] == "sequential"
+    np.testing.assert_array_equal(r.trajectory.U, reference.trajectory.U)
+    assert r.cost == reference.cost

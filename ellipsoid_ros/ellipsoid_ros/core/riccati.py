@@ -57,7 +57,7 @@ __all__ = [
 #: Explicit Euler warns when ``h · max_k ‖A − w⁻¹ B Bᵀ P_k‖₂`` exceeds this (MATH §5a, "well below 1").
 EULER_STIFFNESS_LIMIT = 0.1
 
-#: A stage Hessian counts as positive definite when ``λmin > _PD_RTOL · max(‖H‖₂, h w)``.
+#: A stage Hessian counts as positive definite when ``λmin > _PD_RTOL · h w`` (``h w``: its floor).
 _PD_RTOL = 1e-12
 
 #: RK4 substeps keep ``h_sub · (2‖A‖_F + 2‖w⁻¹BBᵀ‖_F ‖P‖_F)`` at or below this.
@@ -67,6 +67,15 @@ RK4_SUBSTEP_LIMIT = 0.25
 RK4_MAX_SUBSTEPS = 4096
 
 _INTEGRATORS = ("euler", "zoh", "rk4")
+
+#: ``zoh`` sweep implementations: ``auto`` tries the log-depth scan and falls back to the loop.
+ZOH_SCHEMES = ("auto", "sequential")
+
+#: The scan is accepted when ``max_k ‖P_k − Riccati(P_{k+1})‖_max ≤ ZOH_SCAN_RTOL · max_k ‖P_k‖_max``.
+ZOH_SCAN_RTOL = 1e-11
+
+#: The closed-loop scan is kept when ``max_k ‖Y_{k+1} − F_k Y_k − e_k‖ ≤ ROLLOUT_RTOL · max(1, max ‖Y‖)``.
+ROLLOUT_RTOL = 1e-13
 
 
 class RiccatiEscapeError(NoSolutionError):
@@ -329,6 +338,7 @@ class _Sweep:
     stiffness: float
     A_d: FloatArray | None
     B_d: FloatArray | None
+    scheme: str = "sequential"
 
 
 # --------------------------------------------------------------------------- escape and messages
@@ -338,44 +348,54 @@ def _obstacle_weights(scenario: Scenario) -> dict[str, float]:
     return {f"obstacle '{o.name}' gamma": o.gamma for o in scenario.obstacles if o.gamma != 0.0}
 
 
-def _escape_error(data: _Data, part: int, k: int, how: str) -> RiccatiEscapeError:
+def _escape_error(data: _Data, part: int, k: int, how: str, magnitude: float = math.nan) -> NoSolutionError:
+    """The error for a stage Hessian that is not positive definite at step ``k`` (one line).
+
+    With obstacle weights (``Γ > 0``) the centre part can escape (MATH §4): a
+    :class:`RiccatiEscapeError` naming the weights and the time. Without them (and always for
+    the shape part, whose weights are nonnegative) it cannot, so the failure is rounding in a
+    badly conditioned recursion: a plain :class:`NoSolutionError` that says so.
+    """
     s = data.scenario
     t_k = float(data.t[k])
     before = s.t1 - t_k
     w = s.weights
-    if part == 0:
+    gamma_total = -float(data.state_weight[0])
+    size = f" (‖P‖ reaches {magnitude:.3g}, so rounding may share the blame)" if magnitude > 1e12 else ""
+    if part == 0 and gamma_total > 0.0:
         weights = _obstacle_weights(s)
-        listed = ", ".join(f"{o.name!r} gamma={o.gamma:g}" for o in s.obstacles if o.gamma != 0.0) or "none"
-        gamma_total = -float(data.state_weight[0])
+        listed = ", ".join(f"{o.name!r} gamma={o.gamma:g}" for o in s.obstacles if o.gamma != 0.0)
         message = (
             f"{s.name}: Riccati escape (MATH §4): the obstacle weights gamma "
             f"(Γ = Σ gamma_b = {gamma_total:g}: "
             f"{listed}) make the centre cost unbounded below with alpha={w.alpha:g}, "
-            f"lambda_center={w.lambda_center:g}: {how} at t={t_k:.6g} ({before:.6g} s before t1={s.t1:g}); "
-            "lower weights.gamma_obstacle (or the obstacles' gamma), raise weights.alpha, "
+            f"lambda_center={w.lambda_center:g}: {how} at t={t_k:.6g} ({before:.6g} s before t1={s.t1:g})"
+            f"{size}; lower weights.gamma_obstacle (or the obstacles' gamma), raise weights.alpha, "
             "or shorten the horizon"
         )
         weights.update({"gamma_total": gamma_total, "alpha": w.alpha, "lambda_center": w.lambda_center})
         return RiccatiEscapeError(message, time=t_k, part="center", weights=weights)
-    weights = {"beta": w.beta, "gamma_shape": w.gamma_shape, "lambda_shape": w.lambda_shape}
-    message = (
-        f"{s.name}: the shape Riccati equation (MATH §4) lost positive definiteness with beta={w.beta:g}, "
-        f"gamma_shape={w.gamma_shape:g}, lambda_shape={w.lambda_shape:g}: {how} at t={t_k:.6g}"
+    which = "centre" if part == 0 else "shape"
+    return NoSolutionError(
+        f"{s.name}: the {which} Riccati recursion lost positive definiteness in rounding at t={t_k:.6g}: "
+        f"its weights are nonnegative, so it cannot escape (MATH §4), but {how}"
+        f"{size}; the plant is too unstable over this horizon for double precision: shorten the horizon"
     )
-    return RiccatiEscapeError(message, time=t_k, part="shape", weights=weights)
 
 
 def _first_failure(H: FloatArray, scale: FloatArray, finite: FloatArray) -> tuple[int, int] | None:
     """The first step in backward time (largest ``k``) where a stage Hessian is not positive definite.
 
-    ``H (N, 2, m, m)``, ``scale (2,)`` (the control-weight floor), ``finite (N, 2)``.
+    ``H (N, 2, m, m)``, ``scale (2,)`` (the control weight: ``h w`` for the discrete Hessian,
+    ``w`` for the continuous analogue), ``finite (N, 2)``. A Hessian fails when its smallest
+    eigenvalue is at or below ``_PD_RTOL · scale``: with positive semidefinite weights it is at
+    least ``scale``, and the escape drives it through zero (MATH §4, §5b).
     Returns ``(k, part)`` or ``None``.
     """
     Hs = np.where(np.isfinite(H), H, 0.0)
     Hs = 0.5 * (Hs + np.swapaxes(Hs, -1, -2))
     eig = np.linalg.eigvalsh(Hs)
-    floor = _PD_RTOL * np.maximum(np.max(np.abs(eig), axis=-1), scale[None, :])
-    bad = (eig[..., 0] <= floor) | np.logical_not(finite)
+    bad = (eig[..., 0] <= _PD_RTOL * scale[None, :]) | np.logical_not(finite)
     if not np.any(bad):
         return None
     ks, parts = np.nonzero(bad)
@@ -386,10 +406,210 @@ def _first_failure(H: FloatArray, scale: FloatArray, finite: FloatArray) -> tupl
 # --------------------------------------------------------------------------- the sweeps
 
 
-def _sweep_zoh(data: _Data) -> _Sweep:
-    """The exact discrete DP of MATH §5b (seed 16–18 in discrete time), batched over centre and shape."""
+def _sweep_zoh(data: _Data, scheme: str = "auto") -> _Sweep:
+    """The exact discrete DP of MATH §5b: the log-depth scan, else (or when asked) the plain loop.
+
+    ``scheme``: ``"auto"`` (scan, falling back to the loop when its residual check fails or a
+    stage Hessian is not positive definite, so errors are always reported by the loop),
+    ``"sequential"`` (the loop only).
+    """
+    if scheme not in ZOH_SCHEMES:
+        raise ValueError(f"zoh_scheme: expected one of {', '.join(ZOH_SCHEMES)}, got {scheme!r}")
+    if scheme == "auto":
+        sw = _sweep_zoh_scan(data)
+        if sw is not None:
+            return sw
+    return _sweep_zoh_sequential(data)
+
+
+_DISCRETIZATIONS: dict[tuple[bytes, bytes, tuple[int, int], float], tuple[FloatArray, FloatArray]] = {}
+
+
+def _discretize_cached(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
+    """:func:`.dynamics.discretize`, remembered for the last few ``(A, B, h)``.
+
+    A planner re-solves the same plant on the same step many times; the block matrix
+    exponential is then the largest single cost of a ``zoh`` sweep. The arrays returned
+    are read-only so that no caller can corrupt the memo.
+    """
+    key = (A.tobytes(), B.tobytes(), B.shape, float(h))
+    hit = _DISCRETIZATIONS.get(key)
+    if hit is None:
+        A_d, B_d = discretize(A, B, h)
+        A_d.setflags(write=False)
+        B_d.setflags(write=False)
+        if len(_DISCRETIZATIONS) >= 16:
+            _DISCRETIZATIONS.pop(next(iter(_DISCRETIZATIONS)))
+        hit = _DISCRETIZATIONS[key] = (A_d, B_d)
+    return hit
+
+
+def _inv_small(M: FloatArray) -> FloatArray:
+    """Inverses of a stack of ``r × r`` matrices; closed forms for ``r ≤ 3`` (no per-matrix LAPACK call).
+
+    Used only where a residual check follows, so the adjugate's weaker conditioning is caught.
+    """
+    r = M.shape[-1]
+    if r == 1:
+        return np.asarray(1.0 / M, dtype=np.float64)
+    if r == 2:
+        a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+        det = a * d - b * c
+        out = np.empty_like(M)
+        out[..., 0, 0] = d / det
+        out[..., 0, 1] = -b / det
+        out[..., 1, 0] = -c / det
+        out[..., 1, 1] = a / det
+        return out
+    if r == 3:
+        cof = np.empty_like(M)
+        for i in range(3):
+            i1, i2 = (i + 1) % 3, (i + 2) % 3
+            for j in range(3):
+                j1, j2 = (j + 1) % 3, (j + 2) % 3
+                cof[..., j, i] = M[..., i1, j1] * M[..., i2, j2] - M[..., i1, j2] * M[..., i2, j1]
+        det = np.einsum("...j,...j->...", M[..., 0, :], cof[..., :, 0])
+        return np.asarray(cof / det[..., None, None], dtype=np.float64)
+    return np.asarray(np.linalg.inv(M), dtype=np.float64)
+
+
+def _positive_definite(H: FloatArray, floor: FloatArray) -> bool:
+    """Whether every ``H (…, 2, r, r)`` has LDLᵀ pivots above ``floor (2,)``, i.e. is positive definite."""
+    r = H.shape[-1]
+    if not np.all(np.isfinite(H)):
+        return False
+    if r <= 3:  # the pivots are ratios of successive leading minors
+        m1 = H[..., 0, 0]
+        pivots = [m1]
+        if r >= 2:
+            m2 = H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
+            pivots.append(m2 / m1)
+            if r == 3:
+                pivots.append(np.linalg.det(H) / m2)
+        return all(bool(np.all(pv > floor)) for pv in pivots)
+    return bool(np.all(np.linalg.eigvalsh(H)[..., 0] > floor))
+
+
+def _suffix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """For ``f_k(x) = M_k x + b_k`` (``k < N``) the compositions ``f_k ∘ … ∘ f_{N−1}`` of every ``k``.
+
+    Hillis–Steele scan: ``⌈log₂ N⌉`` batched products instead of ``N`` small ones.
+    """
+    N, n = M.shape[0], M.shape[-1]
+    cur = np.concatenate([M, b], axis=-1)
+    nxt = np.empty_like(cur)
+    d = 1
+    while d < N:
+        np.matmul(cur[: N - d, ..., :n], cur[d:], out=nxt[: N - d])
+        nxt[: N - d, ..., n:] += cur[: N - d, ..., n:]
+        nxt[N - d :] = cur[N - d :]
+        cur, nxt = nxt, cur
+        d *= 2
+    return cur[..., :n], cur[..., n:]
+
+
+def _prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """For ``f_k(x) = M_k x + b_k`` the compositions ``f_k ∘ … ∘ f_0`` of every ``k`` (Hillis–Steele)."""
+    N, n = M.shape[0], M.shape[-1]
+    cur = np.concatenate([M, b], axis=-1)
+    nxt = np.empty_like(cur)
+    d = 1
+    while d < N:
+        np.matmul(cur[d:, ..., :n], cur[: N - d], out=nxt[d:])
+        nxt[d:, ..., n:] += cur[d:, ..., n:]
+        nxt[:d] = cur[:d]
+        cur, nxt = nxt, cur
+        d *= 2
+    return cur[..., :n], cur[..., n:]
+
+
+def _sweep_zoh_scan(data: _Data) -> _Sweep | None:
+    """The discrete DP of MATH §5b in ``O(log N)`` numpy calls; ``None`` when it cannot vouch for it.
+
+    Quadratic part: with ``A_d`` invertible the Riccati step is the linear-fractional map
+    ``P = hsI + A_dᵀ P'(I + G P')⁻¹ A_d`` (``G = B_d B_dᵀ/(h w)``, Woodbury), i.e.
+    ``P_k = Y X⁻¹`` with ``[X; Y] = 𝐌^{N−k} [I; λI]`` and
+    ``𝐌 = [[A_d⁻¹, A_d⁻¹G], [hs A_d⁻¹, hs A_d⁻¹G + A_dᵀ]]``: all powers by doubling.
+    Linear part ``L_k = h C_k + F_kᵀ L_{k+1}`` (``F_k = A_d − B_d K_k``): a suffix scan of affine
+    maps. Constants: a cumulative sum. The result is accepted only if every ``P_k`` satisfies
+    the one-step recursion to ``ZOH_SCAN_RTOL`` (relative) and every stage Hessian is positive
+    definite; otherwise the caller runs the plain loop (which also reports an escape).
+    """
     n, m, N, h = data.n, data.m, data.N, data.h
-    A_d, B_d = discretize(data.A, data.B, h)
+    A_d, B_d = _discretize_cached(data.A, data.B, h)
+    I = np.eye(n)
+    hs = (h * data.state_weight)[:, None, None] * I
+    hW = (h * data.w)[:, None, None] * np.eye(m)
+    with np.errstate(all="ignore"):
+        A_inv = _inv_small(A_d)
+        G = (B_d @ B_d.T)[None] / (h * data.w)[:, None, None]
+        Mh = np.empty((2, 2 * n, 2 * n))
+        Mh[:, :n, :n] = A_inv
+        Mh[:, :n, n:] = A_inv @ G
+        Mh[:, n:, :n] = hs @ A_inv
+        Mh[:, n:, n:] = hs @ Mh[:, :n, n:] + A_d.T
+        lam = data.Z_terminal[:, :, :n]
+        XY = np.empty((N + 1, 2, 2 * n, n))
+        XY[0, :, :n] = I
+        XY[0, :, n:] = lam
+        L, power = 1, Mh
+        while L <= N:
+            top = min(2 * L, N + 1)
+            XY[L:top] = power @ XY[: top - L]
+            L *= 2
+            if L <= N:
+                power = power @ power
+        P = (XY[::-1, :, n:] @ _inv_small(XY[::-1, :, :n])) if n <= 3 else _yx_inv(XY[::-1])
+        P = 0.5 * (P + np.swapaxes(P, -1, -2))
+        P[N] = lam
+        Pn = P[1:]
+        BP = B_d.T @ Pn  # (N, 2, m, n): B_dᵀP_{k+1}
+        H = BP @ B_d + hW
+        if not _positive_definite(H, _PD_RTOL * h * data.w):
+            return None
+        H_inv = _inv_small(H)
+        BPA = BP @ A_d
+        K = H_inv @ BPA
+        APA = A_d.T @ Pn @ A_d
+        residual = P[:N] - (hs + APA - np.swapaxes(BPA, -1, -2) @ K)
+        # Step by step, relative to the largest term of that step's recursion.
+        scale = np.max(np.abs(APA), axis=(-1, -2)) + np.abs(h * data.state_weight)[None, :]
+        if not np.all(np.max(np.abs(residual), axis=(-1, -2)) <= ZOH_SCAN_RTOL * scale):
+            return None
+        C, d = data.forcing(data.t[:-1])
+        F = A_d - B_d @ K
+        Ms, bs = _suffix_compose(np.swapaxes(F, -1, -2), h * C)
+        L_N = data.Z_terminal[:, :, n:]
+        Z = np.empty((N + 1, 2, n, 2 * n))
+        Z[:, :, :, :n] = P
+        Z[:N, :, :, n:] = Ms @ L_N + bs
+        Z[N, :, :, n:] = L_N
+        BL = B_d.T @ Z[1:, :, :, n:]  # B_dᵀL_{k+1}
+        KK = np.empty((N, 2, m, 2 * n))
+        KK[:, :, :, :n] = K
+        KK[:, :, :, n:] = H_inv @ BL
+        if not np.all(np.isfinite(Z)) or not np.all(np.isfinite(KK)):
+            return None
+    trace = np.einsum("kbij,kbij->kb", BL, KK[:, :, :, n:])
+    c = np.empty((N + 1, 2))
+    c[N] = data.c_terminal
+    c[:N] = data.c_terminal[None, :] + np.cumsum((h * d - trace)[::-1], axis=0)[::-1]
+    e = -(B_d @ KK[:, :, :, n:])
+    return _Sweep("zoh", Z, c, KK, F, e, math.nan, A_d, B_d, "scan")
+
+
+def _yx_inv(XY: FloatArray) -> FloatArray:
+    """``Y X⁻¹`` for a stack of ``[X; Y]`` (``n > 3``), by one batched solve."""
+    n = XY.shape[-1]
+    X, Y = XY[..., :n, :], XY[..., n:, :]
+    sol = np.linalg.solve(np.swapaxes(X, -1, -2), np.swapaxes(Y, -1, -2))
+    return np.asarray(np.swapaxes(sol, -1, -2), dtype=np.float64)
+
+
+def _sweep_zoh_sequential(data: _Data) -> _Sweep:
+    """The exact discrete DP of MATH §5b (seed 16–18 in discrete time): one small step per grid point."""
+    n, m, N, h = data.n, data.m, data.N, data.h
+    A_d, B_d = _discretize_cached(data.A, data.B, h)
     A_dT = np.ascontiguousarray(A_d.T)
     B_dT = np.ascontiguousarray(B_d.T)
     I = np.eye(n)
@@ -436,9 +656,11 @@ def _sweep_zoh(data: _Data) -> _Sweep:
         finite[: failed + 1] = False
     fail = _first_failure(H, h * data.w, finite)
     if fail is not None:
-        raise _escape_error(
-            data, fail[1], fail[0], "the stage Hessian h·w·I + B_dᵀ P B_d is not positive definite"
-        )
+        k, part = fail
+        with np.errstate(all="ignore"):
+            magnitude = float(np.nanmax(np.abs(Z[k + 1, part, :, :n])))
+        how = "the stage Hessian h·w·I + B_dᵀ P B_d is not positive definite"
+        raise _escape_error(data, part, k, how, magnitude)
     # The recursion is symmetric in exact arithmetic; remove the rounding asymmetry of the stored P, S.
     P = Z[:, :, :, :n]
     P[...] = 0.5 * (P + np.swapaxes(P, -1, -2))
@@ -556,14 +778,10 @@ def _sweep_continuous(data: _Data, integrator: str) -> _Sweep:
         warnings.warn(_coarse_message(data, scheme, stiffness, rate), CoarseStepWarning, 4)
     if fail is not None:
         try:
-            _sweep_zoh(data)
-        except RiccatiEscapeError as exc:
-            raise _escape_error(
-                data,
-                1 if exc.part == "shape" else 0,
-                fail[0],
-                f"the {integrator} Riccati sweep blows up (w I + h Bᵀ P B not positive definite)",
-            ) from None
+            _sweep_zoh_sequential(data)
+        except RiccatiEscapeError:
+            how = f"the {integrator} Riccati sweep blows up (w I + h Bᵀ P B not positive definite)"
+            raise _escape_error(data, 0, fail[0], how) from None
         raise NoSolutionError(
             f"{data.scenario.name}: the {integrator} Riccati sweep diverged at "
             f"t={float(data.t[fail[0]]):.6g} "
@@ -576,7 +794,7 @@ def _sweep_continuous(data: _Data, integrator: str) -> _Sweep:
         F = I[None, None] + h * (A[None, None] - B[None, None] @ KK[:, :, :, :n])
         e = -h * (B[None, None] @ KK[:, :, :, n:])
         return _Sweep("euler", Z, c, KK, F, e, stiffness, None, None)
-    A_d, B_d = discretize(A, B, h)
+    A_d, B_d = _discretize_cached(A, B, h)
     F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
     e = -(B_d[None, None] @ KK[:, :, :, n:])
     return _Sweep("rk4", Z, c, KK, F, e, stiffness, A_d, B_d)
@@ -596,13 +814,15 @@ def _coarse_message(data: _Data, scheme: str, stiffness: float, rate: float) -> 
     )
 
 
-def _sweep(scenario: Scenario, integrator: str | None = None) -> tuple[_Data, _Sweep]:
+def _sweep(
+    scenario: Scenario, integrator: str | None = None, zoh_scheme: str = "auto"
+) -> tuple[_Data, _Sweep]:
     integrator = integrator or scenario.integrator
     if integrator not in _INTEGRATORS:
         raise ValueError(f"integrator: expected one of {', '.join(_INTEGRATORS)}, got {integrator!r}")
     data = _data(scenario)
     if integrator == "zoh":
-        return data, _sweep_zoh(data)
+        return data, _sweep_zoh(data, zoh_scheme)
     return data, _sweep_continuous(data, integrator)
 
 
@@ -636,10 +856,17 @@ def _rollout(data: _Data, sw: _Sweep) -> Trajectory:
     Y[0, 1] = s.X0
     F, e = sw.F, sw.e
     with np.errstate(all="ignore"):
-        for k in range(N):
-            y = Y[k + 1]
-            np.matmul(F[k], Y[k], out=y)
-            y += e[k]
+        # Y_{k+1} = F_k Y_k + e_k for all k at once (prefix scan), kept if it satisfies every step.
+        Ms, bs = _prefix_compose(F, e)
+        Y[1:] = Ms @ Y[0] + bs
+        residual = Y[1:] - (F @ Y[:-1] + e)
+        scale = float(np.max(np.abs(Y)))
+        exact = math.isfinite(scale) and float(np.max(np.abs(residual))) <= ROLLOUT_RTOL * max(scale, 1.0)
+        if not exact:
+            for k in range(N):
+                y = Y[k + 1]
+                np.matmul(F[k], Y[k], out=y)
+                y += e[k]
     W = -(sw.KK[:, :, :, :n] @ Y[:N] + sw.KK[:, :, :, n:])
     return Trajectory(
         t=data.t,
@@ -653,7 +880,9 @@ def _rollout(data: _Data, sw: _Sweep) -> Trajectory:
 # --------------------------------------------------------------------------- public functions
 
 
-def riccati_sweep(scenario: Scenario, integrator: str | None = None) -> RiccatiSolution:
+def riccati_sweep(
+    scenario: Scenario, integrator: str | None = None, *, zoh_scheme: str = "auto"
+) -> RiccatiSolution:
     """Solve the Riccati equations of MATH §4 (seed 16–18) backward from ``t1`` on the scenario's grid.
 
     Parameters
@@ -662,6 +891,10 @@ def riccati_sweep(scenario: Scenario, integrator: str | None = None) -> RiccatiS
         Needs a target. ``A (n, n)``, ``B (n, m)``, any ``n ≥ 2``; obstacles may move.
     integrator : {"zoh", "euler", "rk4"}, optional
         Default ``scenario.integrator`` (MATH §5).
+    zoh_scheme : {"auto", "sequential"}
+        How ``zoh`` runs the recursion: ``"auto"`` uses the log-depth scan (same numbers to
+        rounding, checked step by step) and falls back to the plain loop; ``"sequential"`` forces
+        the loop. Ignored for ``euler`` and ``rk4``.
 
     Raises
     ------
@@ -677,7 +910,7 @@ def riccati_sweep(scenario: Scenario, integrator: str | None = None) -> RiccatiS
     CoarseStepWarning
         ``euler`` with ``h · max‖A − w⁻¹BBᵀP‖₂ > EULER_STIFFNESS_LIMIT`` (MATH §5a).
     """
-    data, sw = _sweep(scenario, integrator)
+    data, sw = _sweep(scenario, integrator, zoh_scheme)
     return _solution(data, sw)
 
 
@@ -700,21 +933,21 @@ def closed_loop(scenario: Scenario, solution: RiccatiSolution) -> Trajectory:
         F = np.eye(n)[None, None] + h * (A[None, None] - B[None, None] @ KK[:, :, :, :n])
         e = -h * (B[None, None] @ KK[:, :, :, n:])
     else:
-        A_d, B_d = discretize(data.A, data.B, data.h)
+        A_d, B_d = _discretize_cached(data.A, data.B, data.h)
         F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
         e = -(B_d[None, None] @ KK[:, :, :, n:])
     sw = _Sweep(solution.integrator, np.empty(0), np.empty(0), KK, F, e, solution.stiffness, None, None)
     return _rollout(data, sw)
 
 
-def solve_paper(scenario: Scenario, *, certify_result: bool = True) -> SolveResult:
+def solve_paper(scenario: Scenario, *, certify_result: bool = True, zoh_scheme: str = "auto") -> SolveResult:
     """Problem 1 by the paper's method (MATH §4, §5; seed Theorem 1), integrator ``scenario.integrator``.
 
     Returns a :class:`~.results.SolveResult` with the closed-loop trajectory, the
     :class:`PaperPolicy`, ``cost`` = ``J_h`` of MATH §5b along the trajectory,
     ``value_at_t0`` = ``V(t0, q0, X0)`` (the discrete value for ``zoh``, the continuous
     one for ``euler``/``rk4``) and ``details``: ``"riccati"`` (:class:`RiccatiSolution`),
-    ``"stiffness"``, ``"cost_minus_value"``. ``solve_time_s`` covers the sweep, the closed
+    ``"stiffness"``, ``"cost_minus_value"``, ``"zoh_scheme"``. ``solve_time_s`` covers the sweep, the closed
     loop and the cost, not the certificate.
 
     Parameters
@@ -722,6 +955,8 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True) -> SolveResu
     certify_result : bool
         Run the exact certificate (:func:`.certificate.certify`) on the trajectory. When
         false, the certificate is a placeholder with ``certified=False`` that says so.
+    zoh_scheme : {"auto", "sequential"}
+        See :func:`riccati_sweep`; ``details["zoh_scheme"]`` says which ran (``"scan"`` or ``"sequential"``).
 
     Raises
     ------
@@ -729,7 +964,7 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True) -> SolveResu
         On the Riccati escape (MATH §4) or a diverged ``euler``/``rk4`` sweep.
     """
     start = time.perf_counter()
-    data, sw = _sweep(scenario)
+    data, sw = _sweep(scenario, None, zoh_scheme)
     trajectory = _rollout(data, sw)
     solution = _solution(data, sw)
     cost = sampled_cost(scenario, trajectory)
@@ -749,6 +984,7 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True) -> SolveResu
         "riccati": solution,
         "stiffness": sw.stiffness,
         "cost_minus_value": cost - value,
+        "zoh_scheme": sw.scheme if sw.integrator == "zoh" else None,
     }
     return SolveResult(
         method="paper",
