@@ -325,7 +325,7 @@ def test_ticks_at_any_times_follow_the_plans_own_closed_loop(grid_substeps: bool
         u, U = policy.control(s.t0 + k * s.h, q, X)
         q, X = q + s.h * u, X + s.h * U
     ticks = np.cumsum(np.random.default_rng(7).uniform(0.005, 0.045, size=200))
-    for t in np.concatenate([[0.0], ticks[ticks < 2.2]]):
+    for t in ticks[ticks < 2.2]:  # the first tick comes after the plan started: it must not lose time
         m.tick(float(t))
     assert m.terminal_state is not None
     error = float(np.linalg.norm(m.terminal_state[0] - q))

@@ -441,6 +441,9 @@ class Manoeuvre:
         if self.plan is None and self.target is None:
             self.t = max(self.t, t_end)
             return  # idle: nothing moves (controls are zero; with A != 0 the plant would drift)
+        if self.plan is not None and self.options.grid_substeps and self._cell(self.t) != self._controls_cell:
+            # A plan that came in since the last tick takes over from the last tick's state.
+            self._apply_policy(self.t)
         while t_end - self.t > 1e-12:
             stop = t_end
             grid = (
