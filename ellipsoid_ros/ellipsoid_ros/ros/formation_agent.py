@@ -10,8 +10,12 @@ publishes at ``publish_rate``:
 - ``diagnostics``: whether the setpoint is stale, refusals, the members'
   smallest separation and the safety check of MATH §7.
 
-If no setpoint arrives for ``setpoint_timeout`` seconds the agent holds the last
-goals and says so (log line and diagnostics); it resumes with the next setpoint.
+Before the first setpoint it publishes the goals of the ``scenario``'s initial
+container (nothing without a scenario). If no setpoint arrives for
+``setpoint_timeout`` seconds (wall clock) the agent holds the last goals and says
+so (one log line, diagnostics ``holding: true``); it resumes with the next
+setpoint. A bad setpoint (NaN, not SPD, zero size, bad quaternion, wrong frame)
+is refused with one rate-limited log line and counted; the last good goals stay.
 
     ros2 run ellipsoid_ros formation_agent --ros-args --params-file config/formation_agent.yaml
 """

@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -456,13 +456,3 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
                 pass
         rclpy.try_shutdown()
     return code
-
-
-def wall_time(node: Node) -> float:
-    """The node clock's time in seconds."""
-    return float(node.get_clock().now().nanoseconds) * 1e-9
-
-
-def parameter_dict(values: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy of parameter values for diagnostics (lists shortened)."""
-    return {k: (f"[{len(v)} values]" if isinstance(v, list) else v) for k, v in values.items()}
