@@ -9,7 +9,12 @@ separates into a centre part ``(P, p, k)`` and a shape part ``(S, R, m)``; both 
     The exact discrete dynamic programme of the zero-order-hold system: it minimises
     the sampled cost ``J_h`` exactly, so ``J_h`` along the closed loop equals
     ``V_0(q0, X0)`` to rounding. Escape (MATH §4) shows as a stage Hessian
-    ``h α I + B_dᵀ P_{k+1} B_d`` that is not positive definite.
+    ``h α I + B_dᵀ P_{k+1} B_d`` that is not positive definite. For speed (the planner
+    re-solves live) the recursion runs as a log-depth scan: the Riccati step is a
+    linear-fractional map, so all ``P_k`` come from powers of one ``2n × 2n`` matrix, and
+    the linear part and the closed loop are compositions of affine maps. Every step of the
+    result is checked against the one-step recursion; if the check fails, or a stage
+    Hessian is not positive definite, the plain loop runs instead (and reports the escape).
 ``euler`` (the seed's Algorithm A1, MATH §5a)
     Explicit Euler in reverse time for the Riccati ODEs, then explicit Euler for (1), (2)
     with Theorem 1's controls. Warns (:class:`~.errors.CoarseStepWarning`) when the step
@@ -28,6 +33,7 @@ state weight ``−Γ = −Σ_b γ_b``), index 1 the shape (``β``, ``γ_X``); th
 from __future__ import annotations
 
 import math
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -422,6 +428,7 @@ def _sweep_zoh(data: _Data, scheme: str = "auto") -> _Sweep:
     return _sweep_zoh_sequential(data)
 
 
+_DISCRETIZATIONS_LOCK = threading.Lock()
 _DISCRETIZATIONS: dict[tuple[bytes, bytes, tuple[int, int], float], tuple[FloatArray, FloatArray]] = {}
 
 
@@ -438,9 +445,11 @@ def _discretize_cached(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArr
         A_d, B_d = discretize(A, B, h)
         A_d.setflags(write=False)
         B_d.setflags(write=False)
-        if len(_DISCRETIZATIONS) >= 16:
-            _DISCRETIZATIONS.pop(next(iter(_DISCRETIZATIONS)))
-        hit = _DISCRETIZATIONS[key] = (A_d, B_d)
+        hit = (A_d, B_d)
+        with _DISCRETIZATIONS_LOCK:  # the planner solves in a worker thread
+            if len(_DISCRETIZATIONS) >= 16:
+                _DISCRETIZATIONS.pop(next(iter(_DISCRETIZATIONS)))
+            _DISCRETIZATIONS[key] = hit
     return hit
 
 
