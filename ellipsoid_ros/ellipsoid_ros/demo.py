@@ -22,6 +22,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -167,7 +168,7 @@ def _free_domain() -> tuple[int, IO[str]]:
 
 @dataclass
 class Observation:
-    """What the probe saw, as arrays; times are seconds from the first setpoint.
+    """What the probe saw, as arrays; times are header stamps, in seconds from the first message.
 
     ``obstacle_sets[k]`` is the obstacle set in force at setpoint ``k``:
     ``{(ns, id): (center, Q)}``.
@@ -304,11 +305,12 @@ class _Watcher:
             DiagnosticArray, "diagnostics", self._on_diagnostics, qos_for("diagnostics")
         )
 
-    def _time(self) -> float:
-        now = time.monotonic()
+    def _time(self, msg: Any) -> float:
+        """The message's header stamp, in seconds from the first one seen (the senders' clock)."""
+        stamp = self._conv.seconds_from_stamp(msg.header.stamp)
         if self._t0 is None:
-            self._t0 = now
-        return now - self._t0
+            self._t0 = stamp
+        return stamp - self._t0
 
     def _on_setpoint(self, msg: Any) -> None:
         try:
@@ -316,7 +318,7 @@ class _Watcher:
         except ValueError:
             return
         o = self.observation
-        o.t.append(self._time())
+        o.t.append(self._time(msg))
         o.q.append(q)
         o.X.append(X)
         o.obstacle_sets.append(dict(self._obstacles))
@@ -326,7 +328,7 @@ class _Watcher:
             points = self._conv.points_from_pose_array(msg, self.scenario.n)
         except ValueError:
             return
-        self.observation.member_t.append(self._time())
+        self.observation.member_t.append(self._time(msg))
         self.observation.members.append(points)
 
     def _on_obstacles(self, msg: Any) -> None:
@@ -359,11 +361,28 @@ class _Watcher:
 # ----------------------------------------------------------------------------- figures
 
 
+def _from_motion(o: Observation) -> Observation:
+    """The observation from the last setpoint before the container moved (the start-up wait cut off)."""
+    moving = [k for k in range(len(o.q)) if np.any(o.q[k] != o.q[0]) or np.any(o.X[k] != o.X[0])]
+    start = max(moving[0] - 1, 0) if moving else 0
+    t0 = o.t[start] if o.t else 0.0
+    keep = [k for k in range(len(o.member_t)) if o.member_t[k] >= t0]
+    return Observation(
+        t=[t - t0 for t in o.t[start:]],
+        q=o.q[start:],
+        X=o.X[start:],
+        obstacle_sets=o.obstacle_sets[start:],
+        member_t=[o.member_t[k] - t0 for k in keep],
+        members=[o.members[k] for k in keep],
+        diagnostics=o.diagnostics,
+    )
+
+
 def write_demo_figures(out_dir: Path, observation: Observation, scenario: Scenario) -> list[Path]:
     """The figures of the run (``io.figures.write_figures``) from what the probe saw."""
     from .io.figures import ObstacleTrack, write_figures
 
-    o = observation
+    o = _from_motion(observation)
     t = np.asarray(o.t)
     q = np.asarray(o.q)
     Q = np.asarray([configuration_from_shape(X) for X in o.X])
@@ -447,6 +466,12 @@ def run_demo(
         flush=True,
     )
     processes: list[_Process] = []
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt  # stop the nodes on the way out, as for Ctrl-C
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous_sigterm = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
     watcher: _Watcher | None = None
     ended = False
     failure = ""
@@ -471,6 +496,8 @@ def run_demo(
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous_sigterm)
         for process in reversed(processes):
             process.stop()
         if watcher is not None:
