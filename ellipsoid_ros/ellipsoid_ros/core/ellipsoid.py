@@ -275,8 +275,8 @@ def _as_problem(
     c2 = np.asarray(c2, dtype=np.float64)
     Q1 = np.asarray(Q1, dtype=np.float64)
     Q2 = np.asarray(Q2, dtype=np.float64)
-    n = c1.shape[0] if c1.ndim == 1 else -1
-    if c1.ndim != 1 or n < 2 or c2.shape != (n,) or Q1.shape != (n, n) or Q2.shape != (n, n):
+    shape = c1.shape
+    if len(shape) != 1 or shape[0] < 2 or c2.shape != shape or Q1.shape != shape * 2 or Q2.shape != shape * 2:
         raise EllipsoidError(
             "signed_distance: expected c1, c2 of shape (n,) and Q1, Q2 of shape (n, n) with n >= 2, got "
             f"{c1.shape}, {Q1.shape}, {c2.shape}, {Q2.shape}"
@@ -320,6 +320,8 @@ def signed_distance(
     d, Q1, Q2 = _as_problem(c1, Q1, c2, Q2)
     if d.shape[0] == 2:
         return _signed_distance_2d(d, Q1, Q2, direction)
+    if d.shape[0] == 3:
+        return _signed_distance_3d(d, Q1, Q2, direction)
     return _signed_distance_nd(d, Q1, Q2, direction)
 
 
@@ -504,13 +506,153 @@ def _ascend_nd(
     return l, f, s1, s2, iterations
 
 
+Vector3 = tuple[float, float, float]
+Symmetric3 = tuple[float, float, float, float, float, float]  # (xx, xy, xz, yy, yz, zz)
+
+
+def _ascend_3d(
+    d: Vector3, q1: Symmetric3, q2: Symmetric3, l: Vector3, scale: float
+) -> tuple[Vector3, float, float, float, int]:
+    """:func:`_ascend_nd` for ``n = 3`` in plain floats: Newton on a 2-D tangent basis (fast).
+
+    Where the tangent Hessian is not negative definite it is shifted until it is
+    (a modified Newton step), then the same Armijo backtracking keeps the ascent monotone.
+    """
+    dx, dy, dz = d
+    a, b, c, e, g, k = q1
+    A, B, C, E, G, K = q2
+    x, y, z = l
+    tol = SD_GRADIENT_RTOL * scale
+    slack = _ROUNDING * scale
+
+    def value(x: float, y: float, z: float) -> tuple[float, float, float]:
+        v1 = a * x * x + e * y * y + k * z * z + 2.0 * (b * x * y + c * x * z + g * y * z)
+        v2 = A * x * x + E * y * y + K * z * z + 2.0 * (B * x * y + C * x * z + G * y * z)
+        r1 = math.sqrt(max(v1, _TINY))
+        r2 = math.sqrt(max(v2, _TINY))
+        return dx * x + dy * y + dz * z - r1 - r2, r1, r2
+
+    f, s1, s2 = value(x, y, z)
+    iterations = 0
+    while iterations < _MAX_ITERATIONS:
+        g1x, g1y, g1z = (
+            (a * x + b * y + c * z) / s1,
+            (b * x + e * y + g * z) / s1,
+            (c * x + g * y + k * z) / s1,
+        )
+        g2x, g2y, g2z = (
+            (A * x + B * y + C * z) / s2,
+            (B * x + E * y + G * z) / s2,
+            (C * x + G * y + K * z) / s2,
+        )
+        rx = dx - g1x - g2x - f * x
+        ry = dy - g1y - g2y - f * y
+        rz = dz - g1z - g2z - f * z
+        rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if not rn > tol:
+            break
+        iterations += 1
+        # orthonormal tangent basis (t, w) at l
+        if abs(x) <= abs(y) and abs(x) <= abs(z):
+            tx, ty, tz = 0.0, z, -y
+        elif abs(y) <= abs(z):
+            tx, ty, tz = -z, 0.0, x
+        else:
+            tx, ty, tz = y, -x, 0.0
+        size = math.sqrt(tx * tx + ty * ty + tz * tz)
+        tx, ty, tz = tx / size, ty / size, tz / size
+        wx, wy, wz = y * tz - z * ty, z * tx - x * tz, x * ty - y * tx
+        # Riemannian Hessian in the basis: (g gᵀ − Q)/s for both, minus f I
+        p1t, p1w = g1x * tx + g1y * ty + g1z * tz, g1x * wx + g1y * wy + g1z * wz
+        p2t, p2w = g2x * tx + g2y * ty + g2z * tz, g2x * wx + g2y * wy + g2z * wz
+        Q1t = (a * tx + b * ty + c * tz, b * tx + e * ty + g * tz, c * tx + g * ty + k * tz)
+        Q1w = (a * wx + b * wy + c * wz, b * wx + e * wy + g * wz, c * wx + g * wy + k * wz)
+        Q2t = (A * tx + B * ty + C * tz, B * tx + E * ty + G * tz, C * tx + G * ty + K * tz)
+        Q2w = (A * wx + B * wy + C * wz, B * wx + E * wy + G * wz, C * wx + G * wy + K * wz)
+        h11 = (p1t * p1t - (tx * Q1t[0] + ty * Q1t[1] + tz * Q1t[2])) / s1
+        h11 += (p2t * p2t - (tx * Q2t[0] + ty * Q2t[1] + tz * Q2t[2])) / s2 - f
+        h12 = (p1t * p1w - (wx * Q1t[0] + wy * Q1t[1] + wz * Q1t[2])) / s1
+        h12 += (p2t * p2w - (wx * Q2t[0] + wy * Q2t[1] + wz * Q2t[2])) / s2
+        h22 = (p1w * p1w - (wx * Q1w[0] + wy * Q1w[1] + wz * Q1w[2])) / s1
+        h22 += (p2w * p2w - (wx * Q2w[0] + wy * Q2w[1] + wz * Q2w[2])) / s2 - f
+        mean = 0.5 * (h11 + h22)
+        radius = math.hypot(0.5 * (h11 - h22), h12)
+        top = mean + radius
+        if not top < 0.0:  # shift to negative definite
+            shift = top + radius + 1e-12 * scale
+            h11 -= shift
+            h22 -= shift
+        r1 = rx * tx + ry * ty + rz * tz
+        r2 = rx * wx + ry * wy + rz * wz
+        det = h11 * h22 - h12 * h12
+        xi1 = -(h22 * r1 - h12 * r2) / det
+        xi2 = -(h11 * r2 - h12 * r1) / det
+        slope = xi1 * r1 + xi2 * r2
+        if not slope > 0.0:  # guards NaN and rounding
+            xi1, xi2, slope = r1 / scale, r2 / scale, rn * rn / scale
+        step = math.hypot(xi1, xi2)
+        if step > _MAX_STEP:
+            xi1, xi2, slope = xi1 * _MAX_STEP / step, xi2 * _MAX_STEP / step, slope * _MAX_STEP / step
+        ux, uy, uz = xi1 * tx + xi2 * wx, xi1 * ty + xi2 * wy, xi1 * tz + xi2 * wz
+        t = 1.0
+        while True:
+            nx, ny, nz = x + t * ux, y + t * uy, z + t * uz
+            norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+            nx, ny, nz = nx / norm, ny / norm, nz / norm
+            ft, u1, u2 = value(nx, ny, nz)
+            if ft >= f + _ARMIJO * t * slope - slack:
+                break
+            t *= 0.5
+            if t < 1e-12:
+                return (x, y, z), f, s1, s2, iterations
+        x, y, z, f, s1, s2 = nx, ny, nz, ft, u1, u2
+    return (x, y, z), f, s1, s2, iterations
+
+
+def _symmetric3(Q: FloatArray) -> Symmetric3:
+    return (
+        float(Q[0, 0]),
+        0.5 * float(Q[0, 1] + Q[1, 0]),
+        0.5 * float(Q[0, 2] + Q[2, 0]),
+        float(Q[1, 1]),
+        0.5 * float(Q[1, 2] + Q[2, 1]),
+        float(Q[2, 2]),
+    )
+
+
+def _signed_distance_3d(
+    d: FloatArray, Q1: FloatArray, Q2: FloatArray, direction: FloatArray | None
+) -> SignedDistance:
+    dx, dy, dz = d.tolist()
+    q1, q2 = _symmetric3(Q1), _symmetric3(Q2)
+    dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    scale = dn + math.sqrt(max(q1[0] + q1[3] + q1[5], _TINY)) + math.sqrt(max(q2[0] + q2[3] + q2[5], _TINY))
+    toward: Vector3 = (dx / dn, dy / dn, dz / dn) if dn > 0.0 else (1.0, 0.0, 0.0)
+    start = toward
+    if direction is not None:
+        wx, wy, wz = (float(v) for v in direction)
+        wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if wn > 0.0 and math.isfinite(wn):
+            start = (wx / wn, wy / wn, wz / wn)
+    d3: Vector3 = (dx, dy, dz)
+    l, f, s1, s2, iterations = _ascend_3d(d3, q1, q2, start, scale)
+    if not f > 0.0:
+        starts = [(float(v[0]), float(v[1]), float(v[2])) for v in _global_starts(d, Q1, Q2, _MULTI_STARTS)]
+        starts.append(toward)
+        for begin in starts:
+            cand = _ascend_3d(d3, q1, q2, begin, scale)
+            iterations += cand[4]
+            if cand[1] > f:
+                l, f, s1, s2 = cand[0], cand[1], cand[2], cand[3]
+    return SignedDistance(value=f, direction=np.array(l), support=s1, other_support=s2, iterations=iterations)
+
+
 def _signed_distance_nd(
     d: FloatArray, Q1: FloatArray, Q2: FloatArray, direction: FloatArray | None
 ) -> SignedDistance:
     n = d.shape[0]
-    scale = float(np.linalg.norm(d)) + math.sqrt(max(float(np.trace(Q1)), _TINY))
-    scale += math.sqrt(max(float(np.trace(Q2)), _TINY))
     dn = float(np.linalg.norm(d))
+    scale = dn + math.sqrt(max(float(np.trace(Q1)), _TINY)) + math.sqrt(max(float(np.trace(Q2)), _TINY))
     toward = d / dn if dn > 0.0 else np.eye(n)[0]
     start = toward
     if direction is not None:
