@@ -114,6 +114,10 @@ class _Path:
 
     def states(self, step: np.ndarray, sigma: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(q, X)`` at ``t_k + σ`` on step ``k`` with the controls of step ``k`` held."""
+        if self.zero_drift:  # A_d = I, B_d = σ B: one vectorised expression
+            Bu = self.u[step] @ self.B.T
+            BU = np.einsum("ij,kjl->kil", self.B, self.U[step])
+            return self.q[step] + sigma[:, None] * Bu, self.X[step] + sigma[:, None, None] * BU
         n = self.q.shape[1]
         q = np.empty((step.size, n))
         X = np.empty((step.size, n, n))
