@@ -20,9 +20,11 @@ separates into a centre part ``(P, p, k)`` and a shape part ``(S, R, m)``; both 
     with Theorem 1's controls. Warns (:class:`~.errors.CoarseStepWarning`) when the step
     is too coarse for the weights.
 ``rk4`` (MATH §5c)
-    Classical Runge–Kutta in reverse time for the Riccati ODEs; the closed loop holds
-    Theorem 1's controls over each step and steps the state exactly (ZOH), which is the
-    sampled-data system on which ``J_h`` is measured.
+    Classical Runge–Kutta in reverse time for the Riccati ODEs, a grid step split into
+    equal substeps where the solution is stiff (a large ``λ`` at ``t1``: with ``λ = 1000``,
+    ``h = 0.01`` plain RK4 is unstable); the arrays are reported on the grid. The closed
+    loop holds Theorem 1's controls over each step and steps the state exactly (ZOH),
+    which is the sampled-data system on which ``J_h`` is measured.
 
 Internally the two parts run as one batch of two: index 0 is the centre (weight ``α``,
 state weight ``−Γ = −Σ_b γ_b``), index 1 the shape (``β``, ``γ_X``); the centre's
@@ -50,6 +52,8 @@ from .validation import FloatArray
 
 __all__ = [
     "EULER_STIFFNESS_LIMIT",
+    "RK4_SUBSTEP_LIMIT",
+    "ZOH_SCHEMES",
     "PaperPolicy",
     "RiccatiEscapeError",
     "RiccatiSolution",
@@ -77,7 +81,8 @@ _INTEGRATORS = ("euler", "zoh", "rk4")
 #: ``zoh`` sweep implementations: ``auto`` tries the log-depth scan and falls back to the loop.
 ZOH_SCHEMES = ("auto", "sequential")
 
-#: The scan is accepted when ``max_k ‖P_k − Riccati(P_{k+1})‖_max ≤ ZOH_SCAN_RTOL · max_k ‖P_k‖_max``.
+#: The scan is accepted when, at every step, ``‖P_k − Riccati(P_{k+1})‖_max`` is at most this
+#: times the largest term of that step (``‖A_dᵀP_{k+1}A_d‖_max + h|s|``).
 ZOH_SCAN_RTOL = 1e-11
 
 #: The closed-loop scan is kept when ``max_k ‖Y_{k+1} − F_k Y_k − e_k‖ ≤ ROLLOUT_RTOL · max(1, max ‖Y‖)``.
@@ -247,6 +252,7 @@ class _Data:
     scenario: Scenario = field(repr=False)
 
     def forcing_polynomial(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The forcing as polynomials in ``t − t0`` (see :func:`_forcing_polynomial`), for RK4 substeps."""
         return _forcing_polynomial(self)
 
     def forcing(self, times: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -273,13 +279,13 @@ class _Data:
         return C, d
 
 
-def _forcing_polynomial(self: _Data) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+def _forcing_polynomial(data: _Data) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """``[sI | C(t)] = Cz0 + s Cz1``, ``d(t) = d0 + s d1 + s² d2`` with ``s = t − t0`` (``q_b`` is affine)."""
-    s = self.scenario
-    n = self.n
+    s = data.scenario
+    n = data.n
     Cz0 = np.zeros((2, n, 2 * n))
     Cz1 = np.zeros((2, n, 2 * n))
-    Cz0[:, :, :n] = self.state_weight[:, None, None] * np.eye(n)
+    Cz0[:, :, :n] = data.state_weight[:, None, None] * np.eye(n)
     d0, d1, d2 = np.zeros(2), np.zeros(2), np.zeros(2)
     for ob in s.obstacles:
         g = ob.gamma
