@@ -360,7 +360,7 @@ def test_terminal_state_just_outside_the_target_set() -> None:
     assert certificate.terminal_center_error == pytest.approx(0.06)
     assert not certificate.reached_target and not certificate.certified
     assert violated(certificate) == []
-    assert certificate.failures == ("target: terminal centre error 0.06 > tolerance 0.05",)
+    assert certificate.failures == ("target: terminal centre error 0.06 > tolerance 0.05 at t=1",)
 
 
 def test_terminal_configuration_outside_and_inside_the_target_set() -> None:

@@ -21,6 +21,7 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from ellipsoid_ros.core.ellipsoid import (
+    SD_GRADIENT_RTOL,
     Ellipsoid,
     ball_radii,
     configuration_from_axes,
@@ -227,6 +228,11 @@ def test_signed_distance_agrees_with_an_independent_convex_solve_for_disjoint_pa
         x2 = c2 + Q2 @ l / result.other_support
         assert float(np.linalg.norm(x1 - x2)) - result.value <= 1e-9
         assert (x1 - c1) @ np.linalg.solve(Q1, x1 - c1) == pytest.approx(1.0, abs=1e-9)
+        # the documented stopping test: the tangential gradient is below SD_GRADIENT_RTOL · scale
+        gradient = c1 - c2 - Q1 @ l / result.support - Q2 @ l / result.other_support
+        tangential = gradient - (l @ gradient) * l
+        scale = np.linalg.norm(c1 - c2) + math.sqrt(np.trace(Q1)) + math.sqrt(np.trace(Q2))
+        assert np.linalg.norm(tangential) <= SD_GRADIENT_RTOL * scale + 1e-15
         checked += 1
 
 

@@ -505,13 +505,15 @@ def _terminal(scenario: Scenario, trajectory: Trajectory, failures: list[str]) -
     reached = (
         center_error <= target.tolerance_center and configuration_error <= target.tolerance_configuration
     )
+    when = float(trajectory.t[-1])
     if center_error > target.tolerance_center:
         failures.append(
-            f"target: terminal centre error {center_error:.6g} > tolerance {target.tolerance_center:g}"
+            f"target: terminal centre error {center_error:.6g} > tolerance {target.tolerance_center:g} "
+            f"at t={when:.6g}"
         )
     if configuration_error > target.tolerance_configuration:
         failures.append(
             f"target: terminal configuration error {configuration_error:.6g} > tolerance "
-            f"{target.tolerance_configuration:g}"
+            f"{target.tolerance_configuration:g} at t={when:.6g}"
         )
     return center_error, configuration_error, bool(reached)

@@ -11,7 +11,8 @@ The signed distance of MATH §3,
 is the signed distance from ``d = c1 − c2`` to the Minkowski sum ``K`` of the two
 centred ellipsoids: the Euclidean distance between the sets when they are disjoint,
 minus the penetration depth when they overlap. It is computed by a safeguarded
-Riemannian Newton ascent of ``f`` on the unit sphere:
+Riemannian Newton ascent of ``f`` on the unit sphere (plain floats in ``θ`` in 2-D and on a
+tangent basis in 3-D, numpy with a bordered system in higher dimensions and for batches):
 
 * ``f`` is positively 1-homogeneous, so ``⟨l, ∇f(l)⟩ = f(l)`` and the Riemannian
   Hessian on the sphere is ``P ∇²f P − f(l) P`` (``P = I − l lᵀ``). ``∇²f ≼ 0``
@@ -40,6 +41,11 @@ signed distance** (a lower bound up to rounding), which is what a safety check n
 In the disjoint case the witnesses ``x1 = c1 − Q1 l*/sqrt(l*ᵀQ1l*)`` and
 ``x2 = c2 + Q2 l*/sqrt(l*ᵀQ2l*)`` lie on the two boundaries and ``‖x1 − x2‖ − value ≥ 0``
 bounds the error from above.
+
+Degenerate (positive semidefinite) configurations, such as a container flattened to a
+segment, give finite values: ``lᵀQl`` is floored at 1e-300, and the value is still a
+lower bound. The gradient with respect to ``Q`` is then unbounded (``sqrt`` at 0), as it
+should be.
 """
 
 from __future__ import annotations
