@@ -73,7 +73,8 @@ def check_matrix(
     """A finite 2-D array, of ``shape`` if given (``None`` entries match any size)."""
     array = _as_float_array(value, name, error)
     if array.ndim != 2 or (
-        shape is not None and any(want is not None and got != want for got, want in zip(array.shape, shape))
+        shape is not None
+        and any(want is not None and got != want for got, want in zip(array.shape, shape, strict=True))
     ):
         expected = "(" + ", ".join("n" if s is None else str(s) for s in (shape or (None, None))) + ")"
         raise error(f"{name}: expected shape {expected}, got {array.shape}")
