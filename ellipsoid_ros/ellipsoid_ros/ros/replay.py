@@ -225,7 +225,10 @@ def _run(args: Sequence[str] | None, overrides: dict[str, Any] | None) -> int:
     try:
         node = Replay(overrides)
         count = node.play()
-        node.get_logger().info(f"replayed {count} messages")
+        if node.context.ok():
+            node.get_logger().info(f"replayed {count} messages")
+        else:  # stopped by SIGINT/SIGTERM: rosout is gone with the context
+            print(f"[ellipsoid_replay] replayed {count} messages", file=sys.stderr, flush=True)
         # Let reliable readers acknowledge the last messages before the publishers go.
         for publisher in node._replayed.values():
             if node.context.ok():
