@@ -11,13 +11,17 @@ import os
 import shutil
 import subprocess
 import sys
+import zlib
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped
 from mcap.reader import make_reader
+from mcap.records import Footer, SummaryOffset
+from mcap.stream_reader import StreamReader
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as RosbagsReader
@@ -193,6 +197,7 @@ def test_mcap_layout_is_what_rosbag2_writes(tmp_path: Path) -> None:
         assert len(summary.chunk_indexes) > 5, "small chunks: a crash loses little"
         assert all(ci.message_index_offsets for ci in summary.chunk_indexes), "message indexes"
         assert summary.statistics.message_count == sum(len(v) for v in sent.values())
+        assert {o.group_opcode for o in summary_offsets(stream)} >= {0x03, 0x04, 0x0B, 0x08, 0x0D}
         records = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
         assert len(records) == 2, "written at open and at close"
         body = yaml.safe_load(records[-1].metadata["serialized_metadata"])
@@ -226,6 +231,24 @@ def test_mcap_layout_is_what_rosbag2_writes(tmp_path: Path) -> None:
         by_topic["/obstacles"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
     )
     assert {k: v["message_count"] for k, v in by_topic.items()} == {k: len(v) for k, v in sent.items()}
+
+
+def summary_offsets(stream: Any) -> list[Any]:
+    """The Summary Offset records (schema, channel, statistics, chunk and metadata index groups)."""
+    stream.seek(0)
+    return [r for r in StreamReader(stream, validate_crcs=True).records if isinstance(r, SummaryOffset)]
+
+
+def test_every_crc_checks(tmp_path: Path) -> None:
+    write_sample(tmp_path / "run", chunk_size=4096)
+    with open(tmp_path / "run" / "run_0.mcap", "rb") as stream:
+        records = list(StreamReader(stream, validate_crcs=True).records)  # raises on a bad chunk/summary CRC
+    footer = records[-1]
+    assert isinstance(footer, Footer) and footer.summary_crc != 0
+    # the summary CRC covers the summary section and the footer up to the CRC field (MCAP spec)
+    data = (tmp_path / "run" / "run_0.mcap").read_bytes()
+    footer_start = len(data) - 8 - (1 + 8 + 8 + 8 + 4)
+    assert zlib.crc32(data[footer.summary_start : footer_start + 1 + 8 + 8 + 8]) == footer.summary_crc
 
 
 def test_qos_profiles_round_trip_both_versions() -> None:
