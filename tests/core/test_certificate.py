@@ -349,6 +349,58 @@ def test_bounds_are_sound_and_tight_for_drifting_dynamics(seed: int) -> None:
     assert certificate.max_violation["size_min"] <= max(0.0, 0.45 - sigma[:, -1].min()) + 1e-5
 
 
+@pytest.mark.parametrize(("n", "seed"), [(2, 10), (2, 11), (3, 12), (3, 13)])
+def test_never_claims_more_clearance_than_the_continuous_path_has(n: int, seed: int) -> None:
+    # Random coarse plans past static and moving obstacles, some colliding: the reported clearance
+    # is never above a brute-force minimum over 300 points per step of the exact path, and is
+    # within the tolerance of it.
+    rng = np.random.default_rng(seed)
+    eye = np.eye(n)
+    obstacles = [
+        {
+            "name": f"o{i}",
+            "center": rng.uniform(-1.0, 3.0, n).tolist(),
+            "configuration": (0.05 * eye + 0.05 * np.diag(rng.uniform(0, 1, n))).tolist(),
+            "velocity": (rng.normal(0.0, 1.5, n) if i % 2 else np.zeros(n)).tolist(),
+        }
+        for i in range(3)
+    ]
+    s = scenario(
+        dimension=n,
+        time={"steps": 6},
+        dynamics={"A": np.zeros((n, n)).tolist(), "B": eye.tolist()},
+        initial={"center": np.zeros(n).tolist(), "shape": (0.4 * eye).tolist()},
+        target=None,
+        obstacles=obstacles,
+        constraints={"mu": math.inf, "nu": math.inf, "r_min": 0.0, "r_max": math.inf, "delta": 0.0},
+    )
+    u = rng.normal(2.0, 3.0, (6, n))
+    U = rng.normal(0.0, 1.0, (6, n, n))
+    trajectory = rollout(s, u, U)
+    certificate = certify(s, trajectory, substeps=2)
+    times, qs, Xs = brute_path(s, trajectory, 300)
+    for b, obstacle in enumerate(s.obstacles):
+        values = [
+            signed_distance(q, X @ X.T, obstacle.center_at(t, s.t0), obstacle.configuration).value
+            for t, q, X in zip(times, qs, Xs, strict=True)
+        ]
+        # overlapping minima can be kinks: resample densely around the coarse minimum
+        j = int(np.argmin(values))
+        k = min(int(np.searchsorted(s.times, times[j], side="right")) - 1, s.steps - 1)
+        around = np.linspace(
+            max(times[j] - 2 * s.h / 300, s.times[k]), min(times[j] + 2 * s.h / 300, s.times[k + 1]), 801
+        )
+        for t in around:
+            q = trajectory.q[k] + (t - s.times[k]) * trajectory.u[k]  # A = 0, B = I: exact
+            X = trajectory.X[k] + (t - s.times[k]) * trajectory.U[k]
+            values.append(
+                signed_distance(q, X @ X.T, obstacle.center_at(t, s.t0), obstacle.configuration).value
+            )
+        brute = min(values)
+        assert certificate.clearance_per_obstacle[b] <= brute + 1e-12
+        assert certificate.clearance_per_obstacle[b] >= brute - 1e-5
+
+
 # ----------------------------------------------------------------------------- the target set
 
 
