@@ -60,7 +60,7 @@ class ConstantPolicy:
         return self.u, self.U
 
 
-def fake_result(request: PlanRequest, policy: object | None = None) -> SolveResult:
+def fake_result(request: PlanRequest, policy: object | None = None, reaches: bool = True) -> SolveResult:
     s = request.scenario
     target = s.require_target()
     N = s.steps
@@ -72,8 +72,8 @@ def fake_result(request: PlanRequest, policy: object | None = None) -> SolveResu
         U=np.zeros((N, s.m, s.n)),
     )
     certificate = Certificate(
-        certified=True,
-        reached_target=True,
+        certified=reaches,
+        reached_target=reaches,
         terminal_center_error=0.0,
         terminal_configuration_error=0.0,
         min_clearance=1.0,
@@ -153,7 +153,9 @@ def test_a_container_that_misses_the_target_holds_where_it_ended() -> None:
     m = Manoeuvre(make_scenario(), OPTIONS)
     request = m.next_request(0.0)
     assert request is not None
-    m.accept(request, fake_result(request, ConstantPolicy(np.array([1.0, 0.0]), np.zeros((2, 2)))))
+    m.accept(
+        request, fake_result(request, ConstantPolicy(np.array([1.0, 0.0]), np.zeros((2, 2))), reaches=False)
+    )
     m.tick(0.0)  # controls are chosen at a tick and held until the next one
     m.tick(3.0)
     assert m.phase is Phase.HOLDING and m.reached_target is False
@@ -334,3 +336,14 @@ def test_ticks_at_any_times_follow_the_plans_own_closed_loop(grid_substeps: bool
     else:
         # Holding a tick's controls across grid points is not the plan's loop, but close to it.
         assert 1e-4 < error < 0.1
+
+
+def test_lagging_members_of_a_plan_that_arrives_are_held_on_the_target() -> None:
+    m = Manoeuvre(make_scenario(), OPTIONS)
+    request = m.next_request(0.0)
+    assert request is not None
+    m.accept(request, fake_result(request))  # the plan gets there; the measured members do not
+    m.tick(1.0, measured=(np.array([1.0, 1.0]), np.eye(2) * 0.5))
+    command = m.tick(2.5, measured=(np.array([3.0, 3.0]), np.eye(2) * 0.5))
+    assert m.phase is Phase.HOLDING and m.holding_target and m.reached_target is False
+    np.testing.assert_array_equal(command.setpoint_q, [4.0, 4.0])

@@ -20,7 +20,8 @@ Semantics (ARCHITECTURE, planner):
   the last tick, and renewed at the plan's grid points on the way
   (``grid_substeps``), unless a measured state is given (feedback).
 - After ``t_final`` the manoeuvre holds: the target when the container reached
-  the target set ``M`` (MATH §3), otherwise the state it ended in.
+  the target set ``M`` (MATH §3) or the plan in force does, otherwise the state
+  it ended in.
 """
 
 from __future__ import annotations
@@ -212,6 +213,7 @@ class Manoeuvre:
         self._hold: tuple[FloatArray, FloatArray] | None = None
         #: The state at ``t_final``, before the hold (``None`` until then).
         self.terminal_state: tuple[FloatArray, FloatArray] | None = None
+        self._terminal_in_target = False
         self._discretized: dict[float, tuple[FloatArray, FloatArray]] = {}
         self._controls_cell: tuple[int, int] | None = None
         if start_with_target and base.target is not None:
@@ -380,10 +382,13 @@ class Manoeuvre:
             The setpoint is the state predicted this far ahead with the held controls.
         """
         t = max(float(t), self.t)
-        if measured is not None:
-            self._advance(t)
+        if measured is not None and self._hold is None:
+            # The measurement is the state now: nothing to propagate.
             self.q = np.asarray(measured[0], dtype=np.float64).copy()
             self.X = np.asarray(measured[1], dtype=np.float64).copy()
+            self.t = t
+            if self.t_final is not None and self.plan is not None and t >= self.t_final:
+                self._enter_hold()
         else:
             self._advance(t)
         if self._hold is not None:
@@ -488,7 +493,11 @@ class Manoeuvre:
     def _enter_hold(self) -> None:
         assert self.target is not None
         self.terminal_state = (self.q.copy(), self.X.copy())
-        if in_target_set(self.q, self.X, self.target):
+        self._terminal_in_target = in_target_set(self.q, self.X, self.target)
+        # Hold the target when the container is in M, or when the plan in force gets there (with
+        # feedback the measured members lag their setpoints; holding the target lets them arrive).
+        plan_arrives = self.plan is not None and bool(self.plan.result.certificate.reached_target)
+        if self._terminal_in_target or plan_arrives:
             self._hold = (self.target.center.copy(), self.target.shape.copy())
         else:
             self._hold = (self.q.copy(), self.X.copy())
@@ -497,10 +506,19 @@ class Manoeuvre:
 
     @property
     def reached_target(self) -> bool | None:
-        """Whether the hold is the target (``None`` before the hold)."""
+        """Whether the state at ``t_final`` was in the target set ``M`` (``None`` before the hold)."""
         if self._hold is None or self.target is None:
             return None
-        return bool(np.array_equal(self._hold[0], self.target.center))
+        return self._terminal_in_target
+
+    @property
+    def holding_target(self) -> bool:
+        """Whether the hold is the target itself (not the final state)."""
+        return (
+            self._hold is not None
+            and self.target is not None
+            and bool(np.array_equal(self._hold[0], self.target.center))
+        )
 
 
 def in_target_set(q: FloatArray, X: FloatArray, target: Target) -> bool:

@@ -13,7 +13,6 @@ lock around small state updates. The plan in force is swapped under that lock.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import threading
 import time
@@ -30,6 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..core.certificate import certify
 from ..core.ellipsoid import configuration_from_shape
 from ..core.errors import EllipsoidError, NoSolutionError, ParameterError, ScenarioError
 from ..core.manoeuvre import Command, Manoeuvre, ManoeuvreOptions, Phase, PlanRequest
@@ -114,10 +114,6 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
     method = values["method"]
     if method not in METHODS:
         raise ParameterError(f"parameter 'method': expected one of {', '.join(METHODS)}, got {method!r}")
-    if method == "constrained" and importlib.util.find_spec("ellipsoid_ros.core.ilqr") is None:
-        raise ParameterError(
-            "parameter 'method': 'constrained' is not available in this build (core/ilqr.py is missing)"
-        )
     integrator = values["integrator"]
     if integrator not in ("euler", "zoh", "rk4"):
         raise ParameterError(f"parameter 'integrator': expected one of euler, zoh, rk4, got {integrator!r}")
@@ -267,7 +263,10 @@ class PlannerNode(Node):
         self._obstacle_change_at: float | None = None  # monotonic time of the message that changed the set
         self._request_started: dict[int, float] = {}
         self._solve_times: dict[int, float] = {}  # the solver's own time
-        self._replan_times: dict[int, float] = {}  # wall time of solve and certificate
+        self._replan_times: dict[int, float] = {}  # wall time of the solve
+        self._certify_times: dict[int, float] = {}
+        self._certificates: dict[int, Any] = {}  # plan id -> Certificate (when computed)
+        self._diagnostics_due = False
         self._last_solve: dict[str, Any] = {}
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
         self._measured_at = -math.inf
@@ -484,13 +483,19 @@ class PlannerNode(Node):
                 warm = self.manoeuvre.plan.result if self.manoeuvre.plan is not None else None
                 change_at = self._obstacle_change_at if "obstacles" in request.reasons else None
             started = time.perf_counter()
+            # The paper method's certificate is computed after the swap (below), so it does not
+            # delay the new plan; the constrained method certifies as part of its solve.
+            deferred = method == "paper"
+            options: dict[str, Any] = {"certify_result": False} if deferred else {}
             try:
-                result = solve(request.scenario, method=method, integrator=integrator, warm_start=warm)
+                result = solve(
+                    request.scenario, method=method, integrator=integrator, warm_start=warm, **options
+                )
                 error = None
             except NoSolutionError as exc:
                 result, error = None, f"no solution: {exc}"
-            except ModuleNotFoundError as exc:
-                result, error = None, f"method '{method}' is not available ({exc})"
+            except ModuleNotFoundError as exc:  # core/ilqr.py not in this build: say so, keep the last plan
+                result, error = None, f"method '{method}' is not available in this build ({exc})"
             except Exception as exc:  # a solver bug must not kill the node; it is reported instead
                 result, error = None, f"solver error: {type(exc).__name__}: {exc}"
             elapsed = time.perf_counter() - started
@@ -515,8 +520,25 @@ class PlannerNode(Node):
                         self._request_started[request.id] = change_at if change_at is not None else math.nan
                         self._solve_times[request.id] = result.solve_time_s
                         self._replan_times[request.id] = elapsed
-                        self._last_solve["min_clearance"] = result.certificate.min_clearance
-                        self._last_solve["certified"] = result.certificate.certified
+                        if not deferred:
+                            self._certificates[request.id] = result.certificate
+            if result is not None and deferred:
+                self._certify(request, result)
+
+    def _certify(self, request: PlanRequest, result: Any) -> None:
+        """The exact certificate of a plan already in force (MATH §6), for the diagnostics."""
+        started = time.perf_counter()
+        try:
+            certificate = certify(request.scenario, result.trajectory)
+        except Exception as exc:  # a certificate bug must not kill the node
+            self.get_logger().warning(f"certificate of plan {request.id} failed: {type(exc).__name__}: {exc}")
+            return
+        with self._lock:
+            self._certificates[request.id] = certificate
+            self._certify_times[request.id] = time.perf_counter() - started
+            if len(self._certificates) > 16:
+                del self._certificates[min(self._certificates)]
+        self._diagnostics_due = True
 
     def _startup_wait(self) -> float:
         """Seconds the first plan still waits (``start_wait`` at most).
@@ -573,6 +595,9 @@ class PlannerNode(Node):
         self._pub_setpoint.publish(msg)
         if command.plan_id != self._published_plan_id:
             self._on_new_plan(command, stamp)
+        if self._diagnostics_due:  # a certificate came in
+            self._diagnostics_due = False
+            self._publish_diagnostics()
         if command.phase != self._last_phase:
             self._last_phase = command.phase
             self.get_logger().info(f"phase: {command.phase.value}")
@@ -684,6 +709,7 @@ class PlannerNode(Node):
         with self._lock:
             m = self.manoeuvre
             plan = m.plan
+            certificate = self._certificates.get(plan.request.id) if plan is not None else None
             command = self._last_command
             values: dict[str, Any] = {
                 "phase": m.phase.value,
@@ -698,10 +724,13 @@ class PlannerNode(Node):
                 "solve_time_s": self._solve_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "replan_time_s": self._replan_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "replan_latency_s": self._last_latency,
-                "min_clearance": plan.result.certificate.min_clearance if plan is not None else math.nan,
-                "certified": bool(plan.result.certificate.certified) if plan is not None else False,
+                "certificate": "none" if plan is None else ("done" if certificate is not None else "pending"),
+                "min_clearance": certificate.min_clearance if certificate is not None else math.nan,
+                "certified": bool(certificate.certified) if certificate is not None else False,
                 "plan_reaches_target": bool(plan.result.certificate.reached_target) if plan else False,
+                "certify_time_s": self._certify_times.get(plan.request.id, math.nan) if plan else math.nan,
                 "reached_target": m.reached_target if m.reached_target is not None else "",
+                "holding_target": m.holding_target,
                 "obstacles": len(m.obstacles),
                 "replans": m.stats.replans_accepted,
                 "replans_failed": m.stats.replans_failed,
@@ -721,6 +750,8 @@ class PlannerNode(Node):
                 values["terminal_configuration_error"] = float(
                     np.linalg.norm(configuration_from_shape(X_end) - m.target.configuration)
                 )
+            if self._measured is not None:
+                values["estimated_center"] = " ".join(f"{v:.6g}" for v in self._measured[0])
             if command is not None:
                 values["center"] = " ".join(f"{v:.6g}" for v in command.q)
             for kind in ("frame", "geometry", "action", "obstacles", "target", "poses", "policy"):
@@ -734,7 +765,7 @@ class PlannerNode(Node):
             level, message = "ERROR", f"no plan: {m.stats.last_failure}"
         elif self._last_solve.get("ok") is False:
             level, message = "WARN", f"last replan failed, keeping the last good plan: {m.stats.last_failure}"
-        elif m.plan is not None and not m.plan.result.certificate.certified:
+        elif values["certificate"] == "done" and values["certified"] is False:
             level, message = "WARN", f"{values['phase']}: plan not certified"
         else:
             level, message = "OK", str(values["phase"])
