@@ -123,14 +123,14 @@ class SolveResult:
     details: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        """The JSON object of ``ellipsoid solve --json`` (ARCHITECTURE)."""
+        """The JSON object of ``ellipsoid solve --json`` (ARCHITECTURE); null where a value does not apply."""
         c = self.certificate
         return {
             "method": self.method,
             "certified": bool(c.certified),
             "reached_target": bool(c.reached_target),
-            "terminal_center_error": float(c.terminal_center_error),
-            "terminal_configuration_error": float(c.terminal_configuration_error),
+            "terminal_center_error": _finite_or_none(c.terminal_center_error),
+            "terminal_configuration_error": _finite_or_none(c.terminal_configuration_error),
             "min_clearance": _finite_or_none(c.min_clearance),
             "max_violation": {k: float(c.max_violation[k]) for k in CONSTRAINT_KEYS},
             "cost": float(self.cost),
