@@ -1,0 +1,257 @@
+"""Constraints (3)–(6) of MATH §3 as smooth inequalities ``c(z, w) ≤ 0``, batched over many points.
+
+These are the functions the constrained method (MATH §6, :mod:`.ilqr`) linearises:
+values and gradients with respect to the state ``(q, X)`` (through ``Q = X Xᵀ``)
+and the controls, evaluated for whole stacks of points at once so that one numpy
+call serves every step of a trajectory.
+
+Scalings: every constraint is written in length units near its boundary, so that
+one tolerance means the same thing for all of them:
+
+- controls: ``(‖u‖² − μ²) / (2μ)`` (equals ``‖u‖ − μ`` to first order at the bound),
+- size: ``(λ(Q) − r²) / (2r)`` per eigenvalue (``σ(X) − r`` to first order),
+- clearance: ``δ − sd``, with the exact signed distance of MATH §3.
+
+The state vector is ``z = (q, vec X)`` with ``vec`` stacking columns (MATH §2),
+:func:`to_vector` and :func:`from_vector` convert.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .validation import FloatArray
+
+__all__ = [
+    "eigen_constraints",
+    "from_vector",
+    "norm_constraint",
+    "obstacle_constraint",
+    "signed_distance_batch",
+    "to_vector",
+]
+
+
+def to_vector(q: FloatArray, X: FloatArray) -> FloatArray:
+    """``z = (q, vec X)`` for stacks: ``q (..., n)``, ``X (..., n, k)`` → ``(..., n + n k)``.
+
+    ``vec`` stacks columns, so ``vec(A X) = (I ⊗ A) vec X`` (MATH §2).
+    """
+    lead = X.shape[:-2]
+    return np.concatenate([q, np.swapaxes(X, -1, -2).reshape(*lead, -1)], axis=-1)
+
+
+def from_vector(z: FloatArray, n: int, k: int | None = None) -> tuple[FloatArray, FloatArray]:
+    """Inverse of :func:`to_vector`: ``(q (..., n), X (..., n, k))``; ``k`` defaults to ``n``."""
+    k = n if k is None else k
+    lead = z.shape[:-1]
+    q = z[..., :n]
+    X = np.swapaxes(z[..., n : n + n * k].reshape(*lead, k, n), -1, -2)
+    return q, X
+
+
+def _support_terms(
+    l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``f(l) = ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l)`` and its pieces; ``l`` may carry a leading axis."""
+    Ql = (Q @ l[..., None])[..., 0]
+    Qbl = (Qb @ l[..., None])[..., 0]
+    s1 = np.sqrt(np.maximum(np.sum(l * Ql, axis=-1), 1e-300))
+    s2 = np.sqrt(np.maximum(np.sum(l * Qbl, axis=-1), 1e-300))
+    f = np.sum(l * d, axis=-1) - s1 - s2
+    return f, Ql, Qbl, s1, s2, d - Ql / s1[..., None] - Qbl / s2[..., None]
+
+
+def _sample_directions(n: int) -> FloatArray:
+    """Fixed unit directions that cover the sphere coarsely (starting points for the overlap case)."""
+    if n == 2:
+        angles = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
+        return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    grid = np.array(np.meshgrid(*([[-1.0, 0.0, 1.0]] * min(n, 3)), indexing="ij")).reshape(min(n, 3), -1).T
+    grid = grid[np.any(grid != 0.0, axis=1)]
+    points = np.zeros((grid.shape[0], n))
+    points[:, : grid.shape[1]] = grid
+    points = np.concatenate([points, np.eye(n), -np.eye(n)])
+    return np.asarray(points / np.linalg.norm(points, axis=1)[:, None])
+
+
+def signed_distance_batch(
+    d: FloatArray,
+    Q: FloatArray,
+    Qb: FloatArray,
+    l0: FloatArray | None = None,
+    *,
+    max_iter: int = 60,
+    tol: float = 1e-13,
+) -> tuple[FloatArray, FloatArray]:
+    """Signed distances ``sd(E(q, Q), E(q_b, Q_b))`` for a stack of pairs (MATH §3).
+
+    ``sd = max_{‖l‖=1} ⟨l, d⟩ − sqrt(lᵀ Q l) − sqrt(lᵀ Q_b l)`` with ``d = q − q_b``:
+    the signed distance from ``d`` to the boundary of the Minkowski sum
+    ``E(0, Q) ⊕ E(0, Q_b)``. Solved by Newton's method on the unit sphere: the
+    Riemannian Hessian ``∇²f − f (I − l lᵀ)`` is negative definite on the tangent space
+    whenever ``sd > 0``, where every local maximum is the global one, so the iteration
+    converges quadratically to the exact value. In the overlapping case (``sd < 0``)
+    eigenvalue clipping of that Hessian and backtracking keep it an ascent method;
+    the maximum found there is a local one at worst, which under-estimates ``sd`` (the
+    safe side).
+
+    Parameters
+    ----------
+    d : ndarray, shape (K, n)
+        ``q − q_b``.
+    Q, Qb : ndarray, shape (K, n, n)
+        Configuration matrices of the container and the obstacle.
+    l0 : ndarray, shape (K, n), optional
+        Starting directions (e.g. the maximisers of a nearby problem). With ``l0`` the
+        start is the better of ``l0`` and ``d / ‖d‖``; without, the best of ``d / ‖d‖``,
+        the axes of ``Q + Q_b`` and a coarse cover of the sphere.
+
+    Returns
+    -------
+    sd : ndarray, shape (K,)
+    l : ndarray, shape (K, n)
+        The maximisers ``l*`` (unit vectors): ``∂sd/∂q = l*``.
+    """
+    K, n = d.shape
+    if K == 0:
+        return np.zeros(0), np.zeros((0, n))
+    norm_d = np.linalg.norm(d, axis=1)
+    trace = np.abs(np.trace(Q, axis1=1, axis2=2)) + np.abs(np.trace(Qb, axis1=1, axis2=2))
+    scale = 1.0 + norm_d + np.sqrt(trace)
+    safe = norm_d > 1e-12 * scale
+    fallback = np.zeros((K, n))
+    fallback[:, 0] = 1.0
+    along = np.where(safe[:, None], d / np.where(safe, norm_d, 1.0)[:, None], fallback)
+    if l0 is not None:
+        n0 = np.linalg.norm(l0, axis=1)
+        ok = n0 > 0.5
+        cands = np.stack([along, np.where(ok[:, None], l0 / np.where(ok, n0, 1.0)[:, None], along)])
+    else:
+        _, vecs = np.linalg.eigh(Q + Qb)
+        axes = np.moveaxis(vecs, 2, 0)  # (n, K, n)
+        sample = np.broadcast_to(_sample_directions(n)[:, None, :], (_sample_directions(n).shape[0], K, n))
+        cands = np.concatenate([along[None], axes, -axes, sample])
+    values = _support_terms(cands, d, Q, Qb)[0]
+    l = cands[np.argmax(values, axis=0), np.arange(K)]
+
+    eye = np.eye(n)
+    active = np.arange(K)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        la, da, Qa, Qba, sa = l[active], d[active], Q[active], Qb[active], scale[active]
+        f, Ql, Qbl, s1, s2, grad = _support_terms(la, da, Qa, Qba)
+        g_r = grad - f[:, None] * la
+        done = np.linalg.norm(g_r, axis=1) <= tol * sa
+        keep = ~done
+        if not np.any(keep):
+            break
+        active, la, da, Qa, Qba, sa = active[keep], la[keep], da[keep], Qa[keep], Qba[keep], sa[keep]
+        f, Ql, Qbl, s1, s2, g_r = f[keep], Ql[keep], Qbl[keep], s1[keep], s2[keep], g_r[keep]
+        hess = (
+            (Ql[:, :, None] * Ql[:, None, :]) / (s1**3)[:, None, None]
+            - Qa / s1[:, None, None]
+            + (Qbl[:, :, None] * Qbl[:, None, :]) / (s2**3)[:, None, None]
+            - Qba / s2[:, None, None]
+        )
+        outer_l = la[:, :, None] * la[:, None, :]
+        H = hess - f[:, None, None] * (eye - outer_l) - outer_l * sa[:, None, None]
+        inside = f < 0.0
+        if np.any(inside):
+            # Overlap: the exact Hessian may be indefinite; clip its eigenvalues below zero.
+            e, V = np.linalg.eigh(H[inside])
+            e = np.minimum(e, -1e-8 * sa[inside, None])
+            H[inside] = (V * e[:, None, :]) @ np.swapaxes(V, 1, 2)
+        step = -np.linalg.solve(H, g_r[..., None])[..., 0]
+        step -= np.sum(step * la, axis=1)[:, None] * la
+        snorm = np.linalg.norm(step, axis=1)
+        step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))[:, None]
+        t = np.ones(active.size)
+        accepted = np.zeros(active.size, dtype=bool)
+        new_l = la.copy()
+        for _ in range(40):
+            trial = la + t[:, None] * step
+            trial /= np.linalg.norm(trial, axis=1)[:, None]
+            f_trial = _support_terms(trial, da, Qa, Qba)[0]
+            good = ~accepted & (f_trial >= f - 1e-15 * sa)
+            new_l[good] = trial[good]
+            accepted |= good
+            if accepted.all():
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        l[active] = new_l
+        active = active[accepted]
+    sd = _support_terms(l, d, Q, Qb)[0]
+    return sd, l
+
+
+def obstacle_constraint(
+    q: FloatArray,
+    X: FloatArray,
+    q_b: FloatArray,
+    Q_b: FloatArray,
+    delta: float,
+    l0: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Clearance constraint (6) ``c = δ − sd(E(q, XXᵀ), E(q_b, Q_b)) ≤ 0`` and its gradients.
+
+    Envelope theorem (MATH §3): ``∂sd/∂q = l*``, ``∂sd/∂X = −l* l*ᵀ X / sqrt(l*ᵀ Q l*)``.
+
+    Parameters
+    ----------
+    q : ndarray, shape (K, n)
+    X : ndarray, shape (K, n, n)
+    q_b : ndarray, shape (K, n)
+    Q_b : ndarray, shape (K, n, n)
+    delta : float
+    l0 : ndarray, shape (K, n), optional
+        Starting directions for the signed distance.
+
+    Returns
+    -------
+    c : ndarray, shape (K,)
+    grad_q : ndarray, shape (K, n)
+    grad_X : ndarray, shape (K, n, n)
+    l : ndarray, shape (K, n)
+        The maximising directions ``l*``.
+    """
+    Q = np.einsum("kij,klj->kil", X, X)
+    sd, l = signed_distance_batch(q - q_b, Q, Q_b, l0)
+    root = np.sqrt(np.einsum("ki,kij,kj->k", l, Q, l))
+    lX = np.einsum("ki,kij->kj", l, X)
+    grad_X = np.einsum("ki,kj->kij", l, lX) / root[:, None, None]
+    return delta - sd, -l, grad_X, l
+
+
+def norm_constraint(v: FloatArray, bound: float) -> tuple[FloatArray, FloatArray]:
+    """Control bound (3) as ``c = (‖v‖² − b²) / (2b) ≤ 0`` for a stack ``v (K, ...)``; gradient ``v / b``.
+
+    For ``U`` the norm is the Frobenius norm over the trailing axes.
+    """
+    flat = v.reshape(v.shape[0], -1)
+    c = (np.einsum("ki,ki->k", flat, flat) - bound**2) / (2.0 * bound)
+    return c, v / bound
+
+
+def eigen_constraints(X: FloatArray, radius: float, upper: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Size bounds (4)/(5) per eigenvalue of ``Q = X Xᵀ``: ``±(λ_i(Q) − r²) / (2r) ≤ 0``.
+
+    ``upper=True`` gives (4) ``λ_i ≤ r_max²``; ``upper=False`` gives (5) ``λ_i ≥ r_min²``.
+    With ``v_i`` the unit eigenvectors, ``∂λ_i/∂X = 2 v_i v_iᵀ X`` (for simple eigenvalues).
+
+    Returns
+    -------
+    c : ndarray, shape (K, n)
+    grad_X : ndarray, shape (K, n, n, n)
+        ``grad_X[k, i]`` is the gradient of ``c[k, i]`` with respect to ``X_k``.
+    V : ndarray, shape (K, n, n)
+        Eigenvectors as columns.
+    """
+    Q = np.einsum("kij,klj->kil", X, X)
+    lam, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
+    sign = 1.0 if upper else -1.0
+    c = sign * (lam - radius**2) / (2.0 * radius)
+    vX = np.einsum("kai,kab->kib", V, X)  # row i: v_iᵀ X
+    grad = sign * np.einsum("kai,kib->kiab", V, vX) / radius
+    return c, grad, V

@@ -1,0 +1,1254 @@
+"""The constrained method (MATH §6): augmented-Lagrangian iterative LQR on the exact discrete problem.
+
+Problem: minimise ``J_h`` of MATH §5b with ``γ_b = 0`` over the zero-order-hold system
+``z_{k+1} = 𝒜_d z_k + ℬ_d w_k`` (``z = (q, vec X)``, ``w = (u, vec U)``, MATH §2), subject to
+(3)–(6) of MATH §3 and to the target set ``M``:
+
+- controls (3) ``‖u_k‖ ≤ μ``, ``‖U_k‖_F ≤ ν`` on every step,
+- size (4), (5) ``r_min² ≤ λ_i(Q) ≤ r_max²`` and clearance (6) ``sd ≥ δ`` from every
+  obstacle (exact signed distance, moving obstacles at their position of the moment), at
+  ``substeps`` points of every step, ``t_k + (j / substeps) h``, where the intra-step state
+  ``z(t_k + s) = 𝒜_d(s) z_k + ℬ_d(s) w_k`` is linear in ``(z_k, w_k)`` (so the constraint
+  and its gradient at those points are exact), and at ``t1``,
+- the target set ``‖q_N − q_T‖ ≤ ε_q``, ``‖Q_N − Q_T‖_F ≤ ε_Q`` (on by default).
+
+Every inequality is tightened by ``margin`` (default: the tolerance), so that a solution
+whose tightened violation is within half the tolerance satisfies the original ones.
+
+Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` (matrix
+version ``Λ ← Π₊(Λ + ρ C)`` for the size bounds, smooth at repeated eigenvalues) and penalty
+increases ``ρ ← φ ρ``; an inner iLQR loop on the Powell–Hestenes–Rockafellar augmented
+Lagrangian with Gauss–Newton Hessians of the constraint terms (plus their convex curvature
+where it is PSD), a Levenberg–Marquardt regularised backward pass and an Armijo line search
+in the forward pass. The cost and the dynamics are quadratic and linear, so with no active
+constraint one iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method with
+``γ_b = 0`` and ``zoh``.
+
+The result's policy is the affine feedback ``w = w_k + K_k (z − z̄(t))`` around the nominal,
+the gains of the last backward pass (the local quadratic model of the value function).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
+from .cost import sampled_cost
+from .dynamics import discretize
+from .errors import ScenarioError
+from .results import CONSTRAINT_KEYS, Certificate, Policy, SolveResult, Trajectory
+from .scenario import Scenario
+from .validation import FloatArray
+
+__all__ = ["KINDS", "ConstrainedOptions", "FeedbackPolicy", "solve_constrained"]
+
+#: The constraint kinds of the solver, each with its own penalty ``ρ``.
+KINDS = (
+    "control_u",
+    "control_U",
+    "size_max",
+    "size_min",
+    "obstacle",
+    "target_center",
+    "target_configuration",
+)
+
+
+@dataclass(frozen=True)
+class ConstrainedOptions:
+    """Options of :func:`solve_constrained` (keyword arguments of the same names).
+
+    Attributes
+    ----------
+    tolerance : float
+        Largest violation accepted, in length units (MATH §6); also the certificate's.
+    substeps : int
+        Constraint points per step for (4)–(6) (``t_k + j h / substeps``); the certificate
+        checks the same points.
+    margin : float or None
+        Tightening of every inequality; ``None`` means ``tolerance``.
+    enforce_target : bool
+        Treat the target set ``M`` as a constraint (otherwise only the terminal cost pulls).
+    max_outer : int
+        Multiplier updates at most.
+    max_iterations : int
+        iLQR iterations (backward passes) at most, over all outer iterations.
+    penalty_initial, penalty_scaling, penalty_max : float
+        ``ρ`` at the start, its growth factor ``φ`` and its cap.
+    inner_tolerance : float
+        Relative expected decrease of the augmented Lagrangian below which an inner loop stops.
+    max_refinements : int
+        Rounds of added check points where (4)–(6) peak between the regular ones.
+    certify_result : bool
+        Run :func:`.certificate.certify` on the result.
+    """
+
+    tolerance: float = 1e-6
+    substeps: int = 8
+    margin: float | None = None
+    enforce_target: bool = True
+    max_outer: int = 25
+    max_iterations: int = 400
+    penalty_initial: float = 10.0
+    penalty_scaling: float = 10.0
+    penalty_max: float = 1e9
+    inner_tolerance: float = 1e-9
+    max_refinements: int = 6
+    certify_result: bool = True
+
+
+# --------------------------------------------------------------------------- problem data
+
+
+@dataclass
+class _Problem:
+    """Everything fixed during a solve: sizes, discretisation, check points, bounds."""
+
+    scenario: Scenario
+    n: int
+    m: int
+    N: int
+    S: int
+    h: float
+    t: FloatArray
+    Az: FloatArray  # (nz, nz)
+    Bz: FloatArray  # (nz, nw)
+    A_s: FloatArray  # (S, n, n): e^{A s_j h}
+    B_s: FloatArray  # (S, n, m)
+    T: FloatArray  # (S, nz, nz + nw): check-point state as a linear map of (z_k, w_k)
+    check_t: FloatArray  # (C + E,) base grid (N S + 1 points, the last is t1), then the extra points
+    q_b: FloatArray  # (C + E, nb, n) obstacle centres at the check points
+    Q_b: FloatArray  # (nb, n, n)
+    z0: FloatArray
+    margin: float
+    kinds: tuple[str, ...]
+    enforce_target: bool
+    # bounds
+    mu: float
+    nu: float
+    r_min: float
+    r_max: float
+    delta: float
+    q_T: FloatArray
+    X_T: FloatArray
+    Q_T: FloatArray
+    eps_q: float
+    eps_Q: float
+    X_ref: FloatArray
+    alpha: float
+    beta: float
+    gamma_X: float
+    lam_q: float
+    lam_X: float
+    # Extra check points added by the refinement (MATH §6, "between steps"): step, fraction, map.
+    extra_k: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    extra_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    extra_A: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    extra_B: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    extra_T: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+
+    @property
+    def E(self) -> int:
+        return int(self.extra_k.size)
+
+    @property
+    def points(self) -> int:
+        """All check points, ``C + E``."""
+        return self.C + self.E
+
+    @property
+    def nz(self) -> int:
+        return self.n + self.n * self.n
+
+    @property
+    def nw(self) -> int:
+        return self.m + self.m * self.n
+
+    @property
+    def C(self) -> int:
+        return self.N * self.S + 1
+
+    @property
+    def nb(self) -> int:
+        return int(self.Q_b.shape[0])
+
+
+def _kron_eye(n: int, M: FloatArray) -> FloatArray:
+    return np.asarray(np.kron(np.eye(n), M), dtype=np.float64)
+
+
+def _problem(scenario: Scenario, options: ConstrainedOptions) -> _Problem:
+    target = scenario.require_target()
+    n, m, N, S, h = scenario.n, scenario.m, scenario.steps, options.substeps, scenario.h
+    A_d, B_d = discretize(scenario.A, scenario.B, h)
+    nz, nw = n + n * n, m + m * n
+    Az = np.zeros((nz, nz))
+    Bz = np.zeros((nz, nw))
+    Az[:n, :n] = A_d
+    Az[n:, n:] = _kron_eye(n, A_d)
+    Bz[:n, :m] = B_d
+    Bz[n:, m:] = _kron_eye(n, B_d)
+    A_s = np.empty((S, n, n))
+    B_s = np.empty((S, n, m))
+    T = np.zeros((S, nz, nz + nw))
+    for j in range(S):
+        if j == 0:
+            A_s[j], B_s[j] = np.eye(n), np.zeros((n, m))
+        else:
+            A_s[j], B_s[j] = discretize(scenario.A, scenario.B, h * j / S)
+        T[j, :n, :n] = A_s[j]
+        T[j, n:nz, n:nz] = _kron_eye(n, A_s[j])
+        T[j, :n, nz : nz + m] = B_s[j]
+        T[j, n:nz, nz + m :] = _kron_eye(n, B_s[j])
+    t = scenario.times
+    check_t = np.concatenate([(t[:-1, None] + h * np.arange(S)[None, :] / S).ravel(), t[-1:]])
+    obstacles = scenario.obstacles
+    if obstacles:
+        q_b = np.stack([ob.center_at(check_t, scenario.t0) for ob in obstacles], axis=1)
+        Q_b = np.stack([ob.configuration for ob in obstacles])
+    else:
+        q_b = np.zeros((check_t.size, 0, n))
+        Q_b = np.zeros((0, n, n))
+    c = scenario.constraints
+    kinds = []
+    if math.isfinite(c.mu):
+        kinds.append("control_u")
+    if math.isfinite(c.nu):
+        kinds.append("control_U")
+    if math.isfinite(c.r_max):
+        kinds.append("size_max")
+    if c.r_min > 0.0:
+        kinds.append("size_min")
+    if obstacles:
+        kinds.append("obstacle")
+    if options.enforce_target:
+        kinds += ["target_center", "target_configuration"]
+    w = scenario.weights
+    problem = _Problem(
+        scenario=scenario,
+        n=n,
+        m=m,
+        N=N,
+        S=S,
+        h=h,
+        t=t,
+        Az=Az,
+        Bz=Bz,
+        A_s=A_s,
+        B_s=B_s,
+        T=T,
+        check_t=check_t,
+        q_b=q_b,
+        Q_b=Q_b,
+        z0=to_vector(scenario.q0, scenario.X0),
+        margin=options.tolerance if options.margin is None else options.margin,
+        kinds=tuple(kinds),
+        enforce_target=options.enforce_target,
+        mu=c.mu,
+        nu=c.nu,
+        r_min=c.r_min,
+        r_max=c.r_max,
+        delta=c.delta,
+        q_T=target.center,
+        X_T=target.shape,
+        Q_T=target.configuration,
+        eps_q=target.tolerance_center,
+        eps_Q=target.tolerance_configuration,
+        X_ref=scenario.X_ref,
+        alpha=w.alpha,
+        beta=w.beta,
+        gamma_X=w.gamma_shape,
+        lam_q=w.lambda_center,
+        lam_X=w.lambda_shape,
+    )
+    problem.extra_A = np.zeros((0, n, n))
+    problem.extra_B = np.zeros((0, n, m))
+    problem.extra_T = np.zeros((0, nz, nz + nw))
+    return problem
+
+
+def _intra_step_maps(P: _Problem, fractions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(A_d(s h), B_d(s h))`` and the full map ``T`` for each fraction ``s`` of a step (MATH §5b)."""
+    n, m, nz, nw = P.n, P.m, P.nz, P.nw
+    sc = P.scenario
+    E = fractions.size
+    A_e = np.empty((E, n, n))
+    B_e = np.empty((E, n, m))
+    zero_A = not np.any(sc.A)
+    for i, frac in enumerate(fractions):
+        if zero_A:
+            A_e[i], B_e[i] = np.eye(n), frac * P.h * sc.B
+        else:
+            A_e[i], B_e[i] = discretize(sc.A, sc.B, frac * P.h)
+    T = np.zeros((E, nz, nz + nw))
+    T[:, :n, :n] = A_e
+    T[:, :n, nz : nz + m] = B_e
+    for a in range(n):
+        rows = slice(n + a * n, n + (a + 1) * n)
+        T[:, rows, rows] = A_e
+        T[:, rows, nz + m + a * m : nz + m + (a + 1) * m] = B_e
+    return A_e, B_e, T
+
+
+# --------------------------------------------------------------------------- multipliers
+
+
+@dataclass
+class _Multipliers:
+    """Multipliers of every constraint and the penalties, per kind."""
+
+    obstacle: FloatArray  # (C, nb)
+    size_max: FloatArray  # (C, n, n) symmetric PSD
+    size_min: FloatArray  # (C, n, n)
+    control_u: FloatArray  # (N,)
+    control_U: FloatArray  # (N,)
+    target_center: FloatArray  # ()
+    target_configuration: FloatArray  # ()
+    rho: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def zeros(cls, P: _Problem, rho: float) -> _Multipliers:
+        return cls(
+            obstacle=np.zeros((P.points, P.nb)),
+            size_max=np.zeros((P.points, P.n, P.n)),
+            size_min=np.zeros((P.points, P.n, P.n)),
+            control_u=np.zeros(P.N),
+            control_U=np.zeros(P.N),
+            target_center=np.zeros(()),
+            target_configuration=np.zeros(()),
+            rho=dict.fromkeys(P.kinds, rho),
+        )
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class _Values:
+    """Constraint values (tightened, ``≤ 0`` is satisfied) along one trajectory."""
+
+    cost: float
+    obstacle: FloatArray  # (C, nb)
+    obstacle_l: FloatArray  # (C, nb, n) maximising directions
+    size_max: FloatArray  # (C, n, n) matrix constraint C_max (≤ 0 in the PSD order)
+    size_min: FloatArray  # (C, n, n)
+    control_u: FloatArray  # (N,)
+    control_U: FloatArray  # (N,)
+    target_center: float
+    target_configuration: float
+    qc: FloatArray  # (C, n) check-point states
+    Xc: FloatArray  # (C, n, n)
+
+    def violations(self, P: _Problem) -> dict[str, float]:
+        out = {}
+        for kind in P.kinds:
+            if kind in ("size_max", "size_min"):
+                value = getattr(self, kind)[1:]
+                out[kind] = max(0.0, float(np.max(np.linalg.eigvalsh(value)))) if value.size else 0.0
+            elif kind == "obstacle":
+                out[kind] = max(0.0, float(np.max(self.obstacle[1:], initial=-np.inf)))
+            else:
+                out[kind] = max(0.0, float(np.max(getattr(self, kind))))
+        return out
+
+
+def _check_states(P: _Problem, z: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    q, X = from_vector(z, P.n)
+    u, U = from_vector(w, P.m, P.n)
+    qc = np.einsum("jab,kb->kja", P.A_s, q[:-1]) + np.einsum("jab,kb->kja", P.B_s, u)
+    Xc = np.einsum("jab,kbc->kjac", P.A_s, X[:-1]) + np.einsum("jab,kbc->kjac", P.B_s, U)
+    parts_q = [qc.reshape(-1, P.n), q[-1:]]
+    parts_X = [Xc.reshape(-1, P.n, P.n), X[-1:]]
+    if P.E:
+        k = P.extra_k
+        parts_q.append(np.einsum("eab,eb->ea", P.extra_A, q[k]) + np.einsum("eab,eb->ea", P.extra_B, u[k]))
+        parts_X.append(
+            np.einsum("eab,ebc->eac", P.extra_A, X[k]) + np.einsum("eab,ebc->eac", P.extra_B, U[k])
+        )
+    return np.concatenate(parts_q), np.concatenate(parts_X)
+
+
+def _objective(P: _Problem, z: FloatArray, w: FloatArray) -> float:
+    """``J_h`` of MATH §5b with ``γ_b = 0``."""
+    q, X = from_vector(z, P.n)
+    u, U = from_vector(w, P.m, P.n)
+    J = P.h * (P.alpha * float(np.sum(u * u)) + P.beta * float(np.sum(U * U)))
+    if P.gamma_X:
+        D = X[:-1] - P.X_ref
+        J += P.h * P.gamma_X * float(np.sum(D * D))
+    eq = q[-1] - P.q_T
+    eX = X[-1] - P.X_T
+    return J + P.lam_q * float(eq @ eq) + P.lam_X * float(np.sum(eX * eX))
+
+
+def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) -> _Values:
+    qc, Xc = _check_states(P, z, w)
+    C, n, nb = P.points, P.n, P.nb
+    eye = np.eye(n)
+    Qc = np.einsum("kij,klj->kil", Xc, Xc)
+    if nb:
+        rep_q = np.repeat(qc, nb, axis=0)
+        rep_X = np.repeat(Xc, nb, axis=0)
+        Q_b = np.tile(P.Q_b, (C, 1, 1))
+        c_obs, _, _, l = obstacle_constraint(
+            rep_q,
+            rep_X,
+            P.q_b.reshape(-1, n),
+            Q_b,
+            P.delta + P.margin,
+            None if l0 is None else l0.reshape(-1, n),
+        )
+        c_obs, l = c_obs.reshape(C, nb), l.reshape(C, nb, n)
+    else:
+        c_obs, l = np.zeros((C, 0)), np.zeros((C, 0, n))
+    size_max = (
+        (Qc - P.r_max**2 * eye) / (2 * P.r_max) + P.margin * eye
+        if "size_max" in P.kinds
+        else np.zeros((C, n, n))
+    )
+    size_min = (
+        (P.r_min**2 * eye - Qc) / (2 * P.r_min) + P.margin * eye
+        if "size_min" in P.kinds
+        else np.zeros((C, n, n))
+    )
+    u, U = from_vector(w, P.m, P.n)
+    c_u = norm_constraint(u, P.mu)[0] + P.margin if "control_u" in P.kinds else np.zeros(P.N)
+    c_U = norm_constraint(U, P.nu)[0] + P.margin if "control_U" in P.kinds else np.zeros(P.N)
+    iN = P.C - 1
+    eq = qc[iN] - P.q_T
+    eQ = Qc[iN] - P.Q_T
+    t_q = (float(eq @ eq) - P.eps_q**2) / (2 * P.eps_q) + P.margin
+    t_Q = (float(np.sum(eQ * eQ)) - P.eps_Q**2) / (2 * P.eps_Q) + P.margin
+    return _Values(
+        cost=_objective(P, z, w),
+        obstacle=c_obs,
+        obstacle_l=l,
+        size_max=size_max,
+        size_min=size_min,
+        control_u=c_u,
+        control_U=c_U,
+        target_center=t_q,
+        target_configuration=t_Q,
+        qc=qc,
+        Xc=Xc,
+    )
+
+
+def _psd_part(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Eigenvalues clipped at 0 and eigenvectors of a stack of symmetric matrices (``Π₊``)."""
+    e, V = np.linalg.eigh(0.5 * (M + np.swapaxes(M, -1, -2)))
+    return np.maximum(e, 0.0), V
+
+
+def _merit(P: _Problem, v: _Values, mult: _Multipliers) -> float:
+    """The PHR augmented Lagrangian ``J + Σ (‖max(0, λ + ρc)‖² − ‖λ‖²) / (2ρ)``."""
+    total = v.cost
+    for kind in P.kinds:
+        rho = mult.rho[kind]
+        lam = getattr(mult, kind)
+        c = getattr(v, kind)
+        if kind in ("size_max", "size_min"):
+            e, _ = _psd_part(lam[1:] + rho * c[1:])
+            total += (float(np.sum(e * e)) - float(np.sum(lam[1:] ** 2))) / (2 * rho)
+        elif kind == "obstacle":
+            s = np.maximum(0.0, lam[1:] + rho * c[1:])
+            total += (float(np.sum(s * s)) - float(np.sum(lam[1:] ** 2))) / (2 * rho)
+        else:
+            s = np.maximum(0.0, lam + rho * np.asarray(c))
+            total += (float(np.sum(s * s)) - float(np.sum(lam**2))) / (2 * rho)
+    return total
+
+
+@dataclass
+class _Derivatives:
+    lz: FloatArray  # (N + 1, nz)
+    lw: FloatArray  # (N, nw)
+    lzz: FloatArray  # (N + 1, nz, nz)
+    lww: FloatArray  # (N, nw, nw)
+    lwz: FloatArray  # (N, nw, nz)
+
+
+def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
+    """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once)."""
+    n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
+    nz, nw = P.nz, P.nw
+    ny = nz + nw
+    q, X = from_vector(z, n)
+    u, U = from_vector(w, m, n)
+    h = P.h
+    # The quadratic cost (MATH §5b, γ_b = 0).
+    lz = np.zeros((N + 1, nz))
+    lzz = np.zeros((N + 1, nz, nz))
+    lw = to_vector(2 * h * P.alpha * u, 2 * h * P.beta * U)
+    lww = np.zeros((N, nw, nw))
+    idx_w = np.arange(nw)
+    lww[:, idx_w[:m], idx_w[:m]] = 2 * h * P.alpha
+    lww[:, idx_w[m:], idx_w[m:]] = 2 * h * P.beta
+    lwz = np.zeros((N, nw, nz))
+    idx_z = np.arange(nz)
+    if P.gamma_X:
+        lz[:N, n:] = to_vector(np.zeros((N, n)), 2 * h * P.gamma_X * (X[:-1] - P.X_ref))[:, n:]
+        lzz[:N, idx_z[n:], idx_z[n:]] = 2 * h * P.gamma_X
+    lz[N] = to_vector(2 * P.lam_q * (q[-1] - P.q_T), 2 * P.lam_X * (X[-1] - P.X_T))
+    lzz[N, idx_z[:n], idx_z[:n]] += 2 * P.lam_q
+    lzz[N, idx_z[n:], idx_z[n:]] += 2 * P.lam_X
+
+    # State constraints at the check points: gradients g (in z-space), weights λ̃ and ρ·[active].
+    Xc = v.Xc
+    grads: list[FloatArray] = []  # each (C, nz)
+    duals: list[FloatArray] = []  # each (C,)
+    weights: list[FloatArray] = []  # each (C,)
+    valid = np.ones(C)
+    valid[0] = 0.0  # the initial state is fixed
+    extra_X = None  # (C, n, n): PSD curvature of the size_max term, (I ⊗ M) / r_max
+    if "obstacle" in P.kinds:
+        rho = mult.rho["obstacle"]
+        dual = np.maximum(0.0, mult.obstacle + rho * v.obstacle) * valid[:, None]
+        l = v.obstacle_l
+        Q = np.einsum("kij,klj->kil", Xc, Xc)
+        root = np.sqrt(np.einsum("kbi,kij,kbj->kb", l, Q, l))
+        lX = np.einsum("kbi,kij->kbj", l, Xc)
+        g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
+        g = to_vector(-l, g_X)  # (C, nb, nz)
+        for b in range(nb):
+            grads.append(g[:, b])
+            duals.append(dual[:, b])
+            weights.append(np.where(dual[:, b] > 0, rho, 0.0))
+    for kind, sign, radius in (("size_max", 1.0, P.r_max), ("size_min", -1.0, P.r_min)):
+        if kind not in P.kinds:
+            continue
+        rho = mult.rho[kind]
+        e, V = _psd_part(getattr(mult, kind) + rho * getattr(v, kind))
+        e = e * valid[:, None]
+        vX = np.einsum("kai,kab->kib", V, Xc)
+        g_X = sign * np.einsum("kai,kib->kiab", V, vX) / radius  # (C, n, n, n)
+        g = to_vector(np.zeros((C, n, n)), g_X)
+        for i in range(n):
+            grads.append(g[:, i])
+            duals.append(e[:, i])
+            weights.append(np.where(e[:, i] > 0, rho, 0.0))
+        if sign > 0 and np.any(e > 0):
+            extra_X = np.einsum("kai,ki,kbi->kab", V, e, V) / radius
+    if grads:
+        G = np.stack(grads, axis=1)  # (C, nc, nz)
+        D = np.stack(duals, axis=1)  # (C, nc)
+        W = np.stack(weights, axis=1)
+        g_state = np.einsum("kc,kcz->kz", D, G)  # (C, nz)
+        B0 = N * S  # base grid points on the steps; B0 is t1, then the extra points
+        # Steps: map through T_j to (z_k, w_k).
+        gs = g_state[:B0].reshape(N, S, nz)
+        gy = np.einsum("kjz,jzy->ky", gs, P.T)
+        Gy = np.einsum("kjcz,jzy->kjcy", G[:B0].reshape(N, S, -1, nz), P.T).reshape(N, -1, ny)
+        Wy = W[:B0].reshape(N, -1)
+        Hy = np.matmul(np.swapaxes(Gy * Wy[:, :, None], 1, 2), Gy)
+        Hs = None
+        if extra_X is not None:
+            Hs = np.zeros((C, nz, nz))
+            for a in range(n):
+                sl = slice(n + a * n, n + (a + 1) * n)
+                Hs[:, sl, sl] = extra_X
+            Hy += np.einsum("jzy,kjzx,jxb->kyb", P.T, Hs[:B0].reshape(N, S, nz, nz), P.T, optimize=True)
+            lzz[N] += Hs[B0]
+        if P.E:
+            Te = P.extra_T
+            ge = np.einsum("ez,ezy->ey", g_state[B0 + 1 :], Te)
+            Ge = np.einsum("ecz,ezy->ecy", G[B0 + 1 :], Te)
+            He = np.matmul(np.swapaxes(Ge * W[B0 + 1 :, :, None], 1, 2), Ge)
+            if Hs is not None:
+                He += np.einsum("ezy,ezx,exb->eyb", Te, Hs[B0 + 1 :], Te, optimize=True)
+            np.add.at(gy, P.extra_k, ge)
+            np.add.at(Hy, P.extra_k, He)
+        lz[:N] += gy[:, :nz]
+        lw += gy[:, nz:]
+        lzz[:N] += Hy[:, :nz, :nz]
+        lww += Hy[:, nz:, nz:]
+        lwz += Hy[:, nz:, :nz]
+        lz[N] += g_state[B0]
+        GN = G[B0]
+        lzz[N] += (GN * W[B0][:, None]).T @ GN
+
+    # Controls (3): curvature λ̃ I / b is PSD and kept.
+    for kind, bound, sl in (("control_u", P.mu, slice(0, m)), ("control_U", P.nu, slice(m, nw))):
+        if kind not in P.kinds:
+            continue
+        rho = mult.rho[kind]
+        dual = np.maximum(0.0, getattr(mult, kind) + rho * getattr(v, kind))
+        g = w[:, sl] / bound
+        lw[:, sl] += dual[:, None] * g
+        lww[:, sl, sl] += rho * (dual > 0)[:, None, None] * np.einsum("ki,kj->kij", g, g)
+        lww[:, sl, sl] += (dual / bound)[:, None, None] * np.eye(sl.stop - sl.start)
+    # Target set.
+    if "target_center" in P.kinds:
+        rho = mult.rho["target_center"]
+        dual_t = max(0.0, float(mult.target_center) + rho * float(v.target_center))
+        g = np.zeros(nz)
+        g[:n] = (q[-1] - P.q_T) / P.eps_q
+        lz[N] += dual_t * g
+        lzz[N] += rho * (dual_t > 0) * np.outer(g, g)
+        lzz[N, idx_z[:n], idx_z[:n]] += dual_t / P.eps_q
+    if "target_configuration" in P.kinds:
+        rho = mult.rho["target_configuration"]
+        dual_t = max(0.0, float(mult.target_configuration) + rho * float(v.target_configuration))
+        Q_N = X[-1] @ X[-1].T
+        g = to_vector(np.zeros(n), 2 * (Q_N - P.Q_T) @ X[-1] / P.eps_Q)
+        lz[N] += dual_t * g
+        lzz[N] += rho * (dual_t > 0) * np.outer(g, g)
+    return _Derivatives(lz=lz, lw=lw, lzz=lzz, lww=lww, lwz=lwz)
+
+
+# --------------------------------------------------------------------------- backward and forward passes
+
+
+@dataclass
+class _Backward:
+    K: FloatArray  # (N, nw, nz)
+    d: FloatArray  # (N, nw)
+    Vz: FloatArray  # (N + 1, nz)
+    Vzz: FloatArray  # (N + 1, nz, nz)
+    dV1: float
+    dV2: float
+
+
+def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
+    """Riccati-like recursion of iLQR with regularisation ``reg`` on ``Q_ww``; None if not PD."""
+    N, nz, nw = P.N, P.nz, P.nw
+    Az, Bz = P.Az, P.Bz
+    AzT, BzT = Az.T, Bz.T
+    K = np.empty((N, nw, nz))
+    d = np.empty((N, nw))
+    Vz_all = np.empty((N + 1, nz))
+    Vzz_all = np.empty((N + 1, nz, nz))
+    Vz = der.lz[N]
+    Vzz = der.lzz[N]
+    Vz_all[N], Vzz_all[N] = Vz, Vzz
+    dV1 = dV2 = 0.0
+    eye_w = np.eye(nw)
+    for k in range(N - 1, -1, -1):
+        VA = Vzz @ Az
+        VB = Vzz @ Bz
+        Qz = der.lz[k] + AzT @ Vz
+        Qw = der.lw[k] + BzT @ Vz
+        Qzz = der.lzz[k] + AzT @ VA
+        Qww = der.lww[k] + BzT @ VB
+        Qwz = der.lwz[k] + BzT @ VA
+        try:
+            factor = cho_factor(Qww + reg * eye_w, check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        sol = cho_solve(factor, np.column_stack([Qwz, Qw]), check_finite=False)
+        Kk = -sol[:, :nz]
+        dk = -sol[:, nz]
+        K[k], d[k] = Kk, dk
+        KtQww = Kk.T @ Qww
+        Vz = Qz + KtQww @ dk + Kk.T @ Qw + Qwz.T @ dk
+        Vzz = Qzz + KtQww @ Kk + Kk.T @ Qwz + Qwz.T @ Kk
+        Vzz = 0.5 * (Vzz + Vzz.T)
+        Vz_all[k], Vzz_all[k] = Vz, Vzz
+        dV1 += float(dk @ Qw)
+        dV2 += 0.5 * float(dk @ Qww @ dk)
+    return _Backward(K=K, d=d, Vz=Vz_all, Vzz=Vzz_all, dV1=dV1, dV2=dV2)
+
+
+def _rollout(
+    P: _Problem, z: FloatArray, w: FloatArray, bw: _Backward, step: float
+) -> tuple[FloatArray, FloatArray]:
+    N = P.N
+    z_new = np.empty_like(z)
+    w_new = np.empty_like(w)
+    z_new[0] = P.z0
+    Az, Bz = P.Az, P.Bz
+    w_ff = w + step * bw.d
+    for k in range(N):
+        wk = w_ff[k] + bw.K[k] @ (z_new[k] - z[k])
+        w_new[k] = wk
+        z_new[k + 1] = Az @ z_new[k] + Bz @ wk
+    return z_new, w_new
+
+
+def _simulate(P: _Problem, w: FloatArray) -> FloatArray:
+    z = np.empty((P.N + 1, P.nz))
+    z[0] = P.z0
+    for k in range(P.N):
+        z[k + 1] = P.Az @ z[k] + P.Bz @ w[k]
+    return z
+
+
+# --------------------------------------------------------------------------- the policy
+
+
+@dataclass(frozen=True)
+class FeedbackPolicy:
+    """The affine feedback ``w = w_k + K_k (z − z̄(t))`` of the constrained method (MATH §6).
+
+    ``z = (q, vec X)``, ``w = (u, vec U)``. Zero-order hold on the grid: on
+    ``[t_k, t_{k+1})`` the gains ``K_k`` and the feedforward ``w_k`` apply around the exact
+    nominal intra-step state ``z̄(t) = 𝒜_d(t − t_k) z_k + ℬ_d(t − t_k) w_k``, so on the nominal
+    the control is exactly ``w_k``. Before ``t0`` the first step applies; from ``t1`` on the
+    law regulates to the terminal state ``z_N`` with the last gains and the feedforward that
+    holds ``z_N`` still (least squares of ``𝒜 z_N + ℬ w = 0``; zero for ``A = 0``). The
+    controls are saturated to ``‖u‖ ≤ μ``, ``‖U‖_F ≤ ν``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N + 1,)
+    z : ndarray, shape (N + 1, n + n²)
+    w : ndarray, shape (N, m + m n)
+    K : ndarray, shape (N, m + m n, n + n²)
+    """
+
+    t: FloatArray
+    z: FloatArray
+    w: FloatArray
+    K: FloatArray
+    A: FloatArray
+    B: FloatArray
+    mu: float = math.inf
+    nu: float = math.inf
+    w_hold: FloatArray | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def m(self) -> int:
+        return int(self.B.shape[1])
+
+    def nominal(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """The nominal ``(z̄(t), w̄(t))`` under zero-order hold (the terminal state after ``t1``)."""
+        N = self.K.shape[0]
+        if t >= self.t[-1]:
+            hold = self.w_hold if self.w_hold is not None else np.zeros(self.w.shape[1])
+            return self.z[-1], hold
+        h = (self.t[-1] - self.t[0]) / N
+        k = int(min(max(math.floor((t - self.t[0]) / h), 0), N - 1))
+        s = max(t - self.t[k], 0.0)
+        if s == 0.0:
+            return self.z[k], self.w[k]
+        if not np.any(self.A):
+            A_s, B_s = np.eye(self.n), s * self.B
+        else:
+            A_s, B_s = discretize(self.A, self.B, s)
+        q, X = from_vector(self.z[k], self.n)
+        u, U = from_vector(self.w[k], self.m, self.n)
+        return to_vector(A_s @ q + B_s @ u, A_s @ X + B_s @ U), self.w[k]
+
+    def control_vector(self, t: float, z: FloatArray) -> FloatArray:
+        """``w`` at time ``t`` from state ``z = (q, vec X)``, saturated."""
+        N = self.K.shape[0]
+        h = (self.t[-1] - self.t[0]) / N
+        k = int(min(max(math.floor((t - self.t[0]) / h), 0), N - 1))
+        z_ref, w_ref = self.nominal(t)
+        w = w_ref + self.K[k] @ (z - z_ref)
+        u, U = from_vector(w, self.m, self.n)
+        u, U = _saturate(u, self.mu), _saturate(U, self.nu)
+        return to_vector(u, U)
+
+    def control(self, t: float, q: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(u, U)``, shapes ``(m,)`` and ``(m, n)`` (the :class:`~.results.Policy` protocol)."""
+        w = self.control_vector(
+            t, to_vector(np.asarray(q, dtype=np.float64), np.asarray(X, dtype=np.float64))
+        )
+        return from_vector(w, self.m, self.n)
+
+
+def _saturate(v: FloatArray, bound: float) -> FloatArray:
+    norm = float(np.linalg.norm(v))
+    if math.isfinite(bound) and norm > bound:
+        return np.asarray(v * (bound / norm))
+    return v
+
+
+# --------------------------------------------------------------------------- warm start
+
+
+def _warm_controls(P: _Problem, previous: SolveResult) -> FloatArray:
+    """Controls on the new grid: the previous policy rolled out from the new initial state."""
+    policy: Policy = previous.policy
+    w = np.empty((P.N, P.nw))
+    z = P.z0.copy()
+    for k in range(P.N):
+        if isinstance(policy, FeedbackPolicy):
+            wk = policy.control_vector(float(P.t[k]), z)
+        else:
+            q, X = from_vector(z, P.n)
+            u, U = policy.control(float(P.t[k]), q, X)
+            wk = to_vector(np.asarray(u, dtype=np.float64), np.asarray(U, dtype=np.float64))
+        w[k] = wk
+        z = P.Az @ z + P.Bz @ wk
+    return w
+
+
+def _nearest(source_t: FloatArray, target_t: FloatArray) -> FloatArray:
+    idx = np.clip(np.searchsorted(source_t, target_t), 1, max(source_t.size - 1, 1))
+    left = np.clip(idx - 1, 0, source_t.size - 1)
+    right = np.clip(idx, 0, source_t.size - 1)
+    choose_right = np.abs(source_t[right] - target_t) < np.abs(source_t[left] - target_t)
+    return np.where(choose_right, right, left)
+
+
+def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOptions) -> _Multipliers | None:
+    """The previous multipliers mapped by time (obstacles by name), rescaled to the new spacing."""
+    data = previous.details.get("multipliers")
+    if not isinstance(data, dict) or "check_times" not in data:
+        return None
+    mult = _Multipliers.zeros(P, options.penalty_initial)
+    old_t = np.asarray(data["check_times"])
+    old_step_t = np.asarray(data["step_times"])
+    spacing_old = float(data["check_spacing"])
+    spacing_new = P.h / P.S
+    ratio = spacing_new / spacing_old
+    ic = _nearest(old_t, P.check_t)
+    ik = _nearest(old_step_t, P.t[:-1])
+    names = [ob.name for ob in P.scenario.obstacles]
+    old_names = list(data.get("obstacle_names", ()))
+    if "obstacle" in P.kinds and "obstacle" in data:
+        for b, name in enumerate(names):
+            if name in old_names:
+                mult.obstacle[:, b] = ratio * np.asarray(data["obstacle"])[ic, old_names.index(name)]
+    for kind in ("size_max", "size_min"):
+        if kind in P.kinds and kind in data:
+            getattr(mult, kind)[...] = ratio * np.asarray(data[kind])[ic]
+    for kind in ("control_u", "control_U"):
+        if kind in P.kinds and kind in data:
+            getattr(mult, kind)[...] = (P.h / float(data["step"])) * np.asarray(data[kind])[ik]
+    for kind in ("target_center", "target_configuration"):
+        if kind in P.kinds and kind in data:
+            setattr(mult, kind, np.asarray(float(data[kind])))
+    old_rho = data.get("penalties", {})
+    for kind in P.kinds:
+        if kind in old_rho:
+            mult.rho[kind] = float(min(max(old_rho[kind], options.penalty_initial), 1e4))
+    return mult
+
+
+# --------------------------------------------------------------------------- the solver
+
+
+def solve_constrained(
+    scenario: Scenario,
+    *,
+    warm_start: SolveResult | None = None,
+    initial_controls: tuple[FloatArray, FloatArray] | None = None,
+    **options: Any,
+) -> SolveResult:
+    """Problem 1 with (3)–(6) enforced: AL-iLQR on the exact discrete problem (MATH §5b, §6).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Needs a target. Its obstacle weights ``γ_b`` are not used (``γ_b = 0``); its
+        integrator is ignored (the method is the exact zero-order-hold problem).
+    warm_start : SolveResult, optional
+        A previous result, possibly on another grid (later start, other number of steps)
+        and for other obstacles: its policy is rolled out from the new initial state for
+        the initial controls, and its multipliers (obstacles matched by name) are mapped
+        by time.
+    initial_controls : (u, U), optional
+        Initial controls, shapes ``(N, m)`` and ``(N, m, n)`` (ignored with ``warm_start``).
+        The default is zero, whose first iLQR step is the unconstrained optimum.
+    **options
+        Fields of :class:`ConstrainedOptions`.
+
+    Returns
+    -------
+    SolveResult
+        ``method="constrained"``, ``integrator="zoh"``, the nominal trajectory, the
+        :class:`FeedbackPolicy`, the certificate, ``cost`` = ``J_h`` of the scenario (its
+        ``γ_b`` included, so methods compare), ``value_at_t0=None``. ``details`` holds
+        ``"objective"`` (``J_h`` with ``γ_b = 0``, what is minimised), ``"multipliers"``,
+        ``"penalties"``, ``"gains"`` ``(N, m + mn, n + n²)``, ``"value_gradient"`` ``(N + 1, n + n²)``,
+        ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
+        tightened violations per kind at the check points), ``"outer_iterations"``,
+        ``"warm_started"``, ``"substeps"``, ``"margin"``, ``"history"``.
+
+    Raises
+    ------
+    ScenarioError
+        For a scenario without a target or an unknown option.
+    """
+    start = time.perf_counter()
+    valid = {f for f in ConstrainedOptions.__dataclass_fields__}
+    unknown = sorted(set(options) - valid)
+    if unknown:
+        raise ScenarioError(
+            f"constrained method: unknown option {unknown[0]!r} (expected one of {sorted(valid)})"
+        )
+    opts = ConstrainedOptions(**options)
+    if opts.substeps < 1:
+        raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
+    P = _problem(scenario, opts)
+    tol = opts.tolerance
+
+    mult: _Multipliers | None = None
+    if warm_start is not None:
+        w = _warm_controls(P, warm_start)
+        mult = _warm_multipliers(P, warm_start, opts)
+    elif initial_controls is not None:
+        u0 = np.asarray(initial_controls[0], dtype=np.float64).reshape(P.N, P.m)
+        U0 = np.asarray(initial_controls[1], dtype=np.float64).reshape(P.N, P.m, P.n)
+        w = to_vector(u0, U0)
+    else:
+        w = _unconstrained_controls(P)
+    if mult is None:
+        mult = _Multipliers.zeros(P, opts.penalty_initial)
+    z = _simulate(P, w)
+    values = _values(P, z, w, None)
+    merit = _merit(P, values, mult)
+
+    iterations = 0
+    outer = 0
+    reg = 0.0
+    converged = False
+    history: list[dict[str, float]] = []
+    last_bw: _Backward | None = None
+    viol = values.violations(P)
+    inner_ok = False
+    previous_viol: dict[str, float] = {}
+    refinements = 0
+    while outer < opts.max_outer and iterations < opts.max_iterations:
+        outer += 1
+        # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
+        inner_ok = False
+        max_v = max(viol.values(), default=0.0)
+        inner_tol = opts.inner_tolerance if max_v <= 10 * tol else max(opts.inner_tolerance, 1e-6)
+        while iterations < opts.max_iterations:
+            der = _derivatives(P, z, w, values, mult)
+            bw = _backward(P, der, reg)
+            while bw is None:
+                reg = max(1e-8, 10 * reg)
+                bw = _backward(P, der, reg)
+            iterations += 1
+            last_bw = bw
+            expected = -(bw.dV1 + bw.dV2)
+            if expected <= inner_tol * (1.0 + abs(merit)):
+                inner_ok = True
+                break
+            accepted = False
+            step = 1.0
+            for _ in range(12):
+                z_new, w_new = _rollout(P, z, w, bw, step)
+                values_new = _values(P, z_new, w_new, values.obstacle_l)
+                merit_new = _merit(P, values_new, mult)
+                predicted = -(step * bw.dV1 + step * step * bw.dV2)
+                if merit_new <= merit - 1e-4 * predicted:
+                    accepted = True
+                    break
+                step *= 0.5
+            if accepted:
+                z, w, values = z_new, w_new, values_new
+                improvement = merit - merit_new
+                merit = merit_new
+                reg = reg / 10.0 if reg > 1e-10 else 0.0
+                if improvement <= inner_tol * (1.0 + abs(merit)):
+                    inner_ok = True
+                    break
+            else:
+                if reg >= 1e-2 * _hessian_scale(der):
+                    inner_ok = True  # no further progress possible with these multipliers
+                    break
+                reg = max(1e-6 * _hessian_scale(der), 100 * reg)
+        viol = values.violations(P)
+        max_v = max(viol.values(), default=0.0)
+        history.append(
+            {"outer": float(outer), "iterations": float(iterations), "merit": merit, "violation": max_v}
+        )
+        if max_v <= 0.5 * tol and inner_ok and inner_tol <= opts.inner_tolerance:
+            if refinements < opts.max_refinements:
+                new_steps, new_fractions = _refinement_points(P, z, w, values)
+                keep = new_fractions > 0  # never the fixed initial state
+                if np.any(keep):
+                    refinements += 1
+                    _add_points(P, mult, new_steps[keep], new_fractions[keep])
+                    values = _values(P, z, w, None)
+                    merit = _merit(P, values, mult)
+                    viol = values.violations(P)
+                    previous_viol = {}
+                    continue
+            converged = True
+            break
+        # ---- outer update: multipliers and penalties
+        _update_multipliers(P, values, mult)
+        for kind in P.kinds:
+            # Grow the penalty only where the violation did not fall enough (Nocedal & Wright, Alg. 17.4).
+            if viol[kind] > 0.5 * tol and viol[kind] > 0.25 * previous_viol.get(kind, math.inf):
+                mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
+        previous_viol = viol
+        if all(mult.rho[k] >= opts.penalty_max for k in P.kinds if viol[k] > 0.5 * tol) and max_v > 0.5 * tol:
+            stalled = len(history) >= 3 and history[-1]["violation"] >= 0.9 * history[-3]["violation"]
+            if stalled:
+                break
+        merit = _merit(P, values, mult)
+
+    # Final gains: the backward pass at the final trajectory and multipliers.
+    der = _derivatives(P, z, w, values, mult)
+    final_bw = _backward(P, der, 0.0) or _backward(P, der, max(reg, 1e-8)) or last_bw
+    assert final_bw is not None
+    elapsed = time.perf_counter() - start
+    return _result(
+        P, opts, z, w, values, mult, final_bw, converged, iterations, outer, history, elapsed, warm_start
+    )
+
+
+def _hessian_scale(der: _Derivatives) -> float:
+    return float(np.max(np.abs(der.lww[:, np.arange(der.lww.shape[1]), np.arange(der.lww.shape[1])])))
+
+
+def _unconstrained_controls(P: _Problem) -> FloatArray:
+    """The optimum without constraints: one exact Newton (DP) step from zero controls (MATH §5b)."""
+    bare = dataclasses.replace(P, kinds=())
+    w = np.zeros((P.N, P.nw))
+    z = _simulate(P, w)
+    mult = _Multipliers.zeros(bare, 1.0)
+    der = _derivatives(bare, z, w, _values(bare, z, w, None), mult)
+    bw = _backward(bare, der, 0.0)
+    assert bw is not None  # the stage Hessians are h α I + ... ≻ 0
+    return _rollout(bare, z, w, bw, 1.0)[1]
+
+
+def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: FloatArray) -> FloatArray:
+    """Tightened values of (4)–(6) at states ``q (K, n)``, ``X (K, n, n)`` at times ``t``: ``(K, nb + 2)``."""
+    n, nb = P.n, P.nb
+    K = q.shape[0]
+    out = np.full((K, nb + 2), -np.inf)
+    if nb:
+        q_b = np.stack([ob.center_at(t, P.scenario.t0) for ob in P.scenario.obstacles], axis=1)
+        c, _, _, _ = obstacle_constraint(
+            np.repeat(q, nb, axis=0),
+            np.repeat(X, nb, axis=0),
+            q_b.reshape(-1, n),
+            np.tile(P.Q_b, (K, 1, 1)),
+            P.delta + P.margin,
+        )
+        out[:, :nb] = c.reshape(K, nb)
+    if "size_max" in P.kinds or "size_min" in P.kinds:
+        lam = np.linalg.eigvalsh(np.einsum("kij,klj->kil", X, X))
+        if "size_max" in P.kinds:
+            out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
+        if "size_min" in P.kinds:
+            out[:, nb + 1] = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
+    return out
+
+
+def _refinement_points(
+    P: _Problem, z: FloatArray, w: FloatArray, values: _Values, fine: int = 4, window: float = 0.05
+) -> tuple[np.ndarray, FloatArray]:
+    """Where (4)–(6) peak between the check points: ``(steps, fractions)`` of new check points.
+
+    On every step near an active state constraint the exact intra-step path is sampled
+    ``fine`` times finer than the check points; at each interior local maximum of a
+    constraint a parabola through it and its neighbours locates the peak, which is
+    evaluated exactly and kept when its tightened violation exceeds half the margin.
+    """
+    N, S, n = P.N, P.S, P.n
+    kinds_here = [k for k in ("obstacle", "size_max", "size_min") if k in P.kinds]
+    if not kinds_here:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    base = np.full((P.C, P.nb + 2), -np.inf)
+    if P.nb:
+        base[:, : P.nb] = values.obstacle[: P.C]
+    if "size_max" in P.kinds:
+        base[:, P.nb] = np.linalg.eigvalsh(values.size_max[: P.C])[:, -1]
+    if "size_min" in P.kinds:
+        base[:, P.nb + 1] = np.linalg.eigvalsh(values.size_min[: P.C])[:, -1]
+    per_step = np.concatenate([base[: N * S].reshape(N, S, -1), base[S : N * S + 1 : S][:, None]], axis=1)
+    near = np.flatnonzero(np.max(per_step, axis=(1, 2)) > -window)
+    if near.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    F = S * fine
+    fractions = np.arange(F + 1) / F
+    A_f, B_f, _ = _intra_step_maps(P, fractions)
+    q, X = from_vector(z, n)
+    u, U = from_vector(w, P.m, n)
+    qf = np.einsum("fab,kb->kfa", A_f, q[near]) + np.einsum("fab,kb->kfa", B_f, u[near])
+    Xf = np.einsum("fab,kbc->kfac", A_f, X[near]) + np.einsum("fab,kbc->kfac", B_f, U[near])
+    tf = P.t[near][:, None] + P.h * fractions[None, :]
+    cf = _state_constraint_values(P, qf.reshape(-1, n), Xf.reshape(-1, n, n), tf.ravel()).reshape(
+        near.size, F + 1, -1
+    )
+    left, mid, right = cf[:, :-2], cf[:, 1:-1], cf[:, 2:]
+    peak = (mid >= left) & (mid >= right) & (mid > -window) & np.isfinite(mid)
+    peak &= (np.arange(1, F)[None, :, None] % fine) != 0  # the check points themselves are enforced
+    ks, idx, _ = np.nonzero(peak)
+    if ks.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    curvature = left[peak] - 2 * mid[peak] + right[peak]
+    shift = np.where(
+        curvature < 0, 0.5 * (left[peak] - right[peak]) / np.where(curvature < 0, curvature, -1.0), 0.0
+    )
+    frac = (idx + 1 + np.clip(shift, -1.0, 1.0)) / F
+    steps = near[ks]
+    frac, unique = np.unique(np.round(steps + frac, 12), return_index=True)
+    steps = steps[unique]
+    frac = frac - steps
+    A_e, B_e, _ = _intra_step_maps(P, frac)
+    qe = np.einsum("eab,eb->ea", A_e, q[steps]) + np.einsum("eab,eb->ea", B_e, u[steps])
+    Xe = np.einsum("eab,ebc->eac", A_e, X[steps]) + np.einsum("eab,ebc->eac", B_e, U[steps])
+    ce = _state_constraint_values(P, qe, Xe, P.t[steps] + P.h * frac)
+    keep = np.max(ce, axis=1) > 0.5 * P.margin
+    return steps[keep], frac[keep]
+
+
+def _add_points(P: _Problem, mult: _Multipliers, steps: np.ndarray, fractions: FloatArray) -> None:
+    """Append check points (in place), with zero multipliers."""
+    A_e, B_e, T_e = _intra_step_maps(P, fractions)
+    t_e = P.t[steps] + P.h * fractions
+    P.extra_k = np.concatenate([P.extra_k, steps])
+    P.extra_s = np.concatenate([P.extra_s, fractions])
+    P.extra_A = np.concatenate([P.extra_A, A_e])
+    P.extra_B = np.concatenate([P.extra_B, B_e])
+    P.extra_T = np.concatenate([P.extra_T, T_e])
+    P.check_t = np.concatenate([P.check_t, t_e])
+    if P.nb:
+        q_b = np.stack([ob.center_at(t_e, P.scenario.t0) for ob in P.scenario.obstacles], axis=1)
+    else:
+        q_b = np.zeros((t_e.size, 0, P.n))
+    P.q_b = np.concatenate([P.q_b, q_b])
+    E = steps.size
+    mult.obstacle = np.concatenate([mult.obstacle, np.zeros((E, P.nb))])
+    mult.size_max = np.concatenate([mult.size_max, np.zeros((E, P.n, P.n))])
+    mult.size_min = np.concatenate([mult.size_min, np.zeros((E, P.n, P.n))])
+
+
+def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
+    for kind in P.kinds:
+        rho = mult.rho[kind]
+        lam = getattr(mult, kind)
+        c = getattr(v, kind)
+        if kind in ("size_max", "size_min"):
+            e, V = _psd_part(lam + rho * c)
+            new = np.einsum("kai,ki,kbi->kab", V, e, V)
+            new[0] = 0.0
+            setattr(mult, kind, new)
+        elif kind == "obstacle":
+            new = np.maximum(0.0, lam + rho * c)
+            new[0] = 0.0
+            mult.obstacle = new
+        else:
+            setattr(mult, kind, np.maximum(0.0, lam + rho * np.asarray(c)))
+
+
+def _hold_controls(P: _Problem, z_N: FloatArray) -> FloatArray:
+    """``w`` with ``𝒜 z_N + ℬ w = 0`` in least squares (holds the terminal state)."""
+    sc = P.scenario
+    q, X = from_vector(z_N, P.n)
+    pinv = np.linalg.pinv(sc.B)
+    return to_vector(-pinv @ sc.A @ q, -pinv @ sc.A @ X)
+
+
+def _result(
+    P: _Problem,
+    opts: ConstrainedOptions,
+    z: FloatArray,
+    w: FloatArray,
+    values: _Values,
+    mult: _Multipliers,
+    bw: _Backward,
+    converged: bool,
+    iterations: int,
+    outer: int,
+    history: list[dict[str, float]],
+    elapsed: float,
+    warm_start: SolveResult | None,
+) -> SolveResult:
+    sc = P.scenario
+    q, X = from_vector(z, P.n)
+    u, U = from_vector(w, P.m, P.n)
+    trajectory = Trajectory(t=P.t.copy(), q=q.copy(), X=X.copy(), u=u.copy(), U=U.copy())
+    policy = FeedbackPolicy(
+        t=P.t.copy(),
+        z=z.copy(),
+        w=w.copy(),
+        K=bw.K.copy(),
+        A=sc.A.copy(),
+        B=sc.B.copy(),
+        mu=P.mu,
+        nu=P.nu,
+        w_hold=_hold_controls(P, z[-1]),
+    )
+    certificate = _certificate(sc, trajectory, opts)
+    viol = values.violations(P)
+    multipliers: dict[str, Any] = {
+        "check_times": P.check_t.copy(),
+        "check_spacing": P.h / P.S,
+        "step_times": P.t[:-1].copy(),
+        "step": P.h,
+        "obstacle_names": tuple(ob.name for ob in sc.obstacles),
+        "penalties": dict(mult.rho),
+    }
+    for kind in P.kinds:
+        value = getattr(mult, kind)
+        multipliers[kind] = float(value) if np.ndim(value) == 0 else np.array(value)
+    if converged and certificate.certified:
+        message = f"certified: AL-iLQR converged in {iterations} iterations ({outer} outer)"
+    else:
+        worst = max(viol, key=lambda k: viol[k]) if viol else ""
+        reasons = "; ".join(certificate.failures[:3])
+        head = "not certified" if not certificate.certified else "certified"
+        status = (
+            "converged"
+            if converged
+            else f"did not converge (largest violation: {worst} {viol.get(worst, 0):.3g})"
+        )
+        message = f"{head}: AL-iLQR {status} after {iterations} iterations ({outer} outer)"
+        if reasons:
+            message += f"; {reasons}"
+    details: dict[str, Any] = {
+        "objective": values.cost,
+        "multipliers": multipliers,
+        "penalties": dict(mult.rho),
+        "gains": bw.K.copy(),
+        "value_gradient": bw.Vz.copy(),
+        "value_hessian": bw.Vzz.copy(),
+        "max_violation_solver": viol,
+        "outer_iterations": outer,
+        "warm_started": warm_start is not None,
+        "substeps": P.S,
+        "margin": P.margin,
+        "extra_check_points": P.E,
+        "history": history,
+    }
+    return SolveResult(
+        method="constrained",
+        integrator="zoh",
+        trajectory=trajectory,
+        policy=policy,
+        certificate=certificate,
+        cost=sampled_cost(sc, trajectory),
+        value_at_t0=None,
+        converged=converged,
+        iterations=iterations,
+        solve_time_s=elapsed,
+        message=message,
+        details=details,
+    )
+
+
+def _certificate(scenario: Scenario, trajectory: Trajectory, opts: ConstrainedOptions) -> Certificate:
+    if opts.certify_result:
+        try:
+            from .certificate import certify
+        except ImportError:  # pragma: no cover - until the certificate module lands
+            pass
+        else:
+            return certify(scenario, trajectory, tolerance=opts.tolerance, substeps=opts.substeps)
+    target = scenario.require_target()
+    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
+    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
+    return Certificate(
+        certified=False,
+        reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),
+        terminal_center_error=e_q,
+        terminal_configuration_error=e_Q,
+        min_clearance=math.nan,
+        max_violation=dict.fromkeys(CONSTRAINT_KEYS, math.nan),
+        tolerance=math.nan,
+        failures=("certificate not computed: constraints (3)-(6) unchecked",),
+    )
