@@ -35,6 +35,8 @@ pytestmark = pytest.mark.system
 SETPOINT_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 BEST_EFFORT = RecordedQos(reliability="best_effort")
 RATE = 2.0
+#: After its first setpoint the agent's next goal tick (20 Hz) uses it: allow a period and some latency.
+AGENT_LAG_NS = 100_000_000
 #: Allowed error of one replayed gap (arrival spacing vs recorded spacing / rate): median and 95th pct.
 GAP_MEDIAN_TOL = 0.004
 GAP_P95_TOL = 0.020
@@ -176,15 +178,21 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
 
     with BagReader(folder) as bag:
         recorded = {
-            topic: [deserialize_message(m.data, kind) for m in bag.messages([topic])]
+            topic: [(m.log_time, deserialize_message(m.data, kind)) for m in bag.messages([topic])]
             for topic, kind in (
                 ("/container/setpoint", PoseWithCovarianceStamped),
                 ("/formation/goals", PoseArray),
             )
         }
-    containers = [cv.ellipsoid_from_pose_covariance(m, 2, "map") for m in recorded["/container/setpoint"]]
-    live_goals = [cv.points_from_pose_array(m, 2, "map") for m in recorded["/formation/goals"]]
-    assert len(containers) > 20 and len(live_goals) > 20
+    containers = [cv.ellipsoid_from_pose_covariance(m, 2, "map") for _, m in recorded["/container/setpoint"]]
+    first_setpoint = recorded["/container/setpoint"][0][0]
+    # goal sets published once the agent had a recorded setpoint (before: its initial container)
+    live_goals = [
+        cv.points_from_pose_array(m, 2, "map")
+        for t, m in recorded["/formation/goals"]
+        if t > first_setpoint + AGENT_LAG_NS
+    ]
+    assert len(containers) > 20 and len(live_goals) > 10
     # the layout, from the live agent's final goals and the final setpoint: x_i = q + X l_i
     q_end, X_end = containers[-1]
     layout = (live_goals[-1] - q_end) @ np.linalg.inv(X_end.T)
@@ -196,15 +204,19 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         return k, float(errors[k])
 
     live_sources = [source(g) for g in live_goals]
-    assert sum(err < 1e-9 for _, err in live_sources) >= 0.9 * len(live_sources)
+    assert max(err for _, err in live_sources) < 1e-9, "the live goals come from the recorded setpoints"
 
     # replay the setpoints alone into a fresh agent
     replay_agent = start_node("formation_agent", agent_params, label="agent_replay")
     replay_agent.wait_for_log("formation_agent ready", timeout=30)
     goals = probe.subscribe("formation/goals", PoseArray, qos=QoSProfile(depth=1000))
+    replayed_setpoints = probe.subscribe(
+        "container/setpoint", PoseWithCovarianceStamped, qos=QoSProfile(depth=1000)
+    )
     replay = start_node(
         "replay",
-        parameters={"recording": str(folder), "topics": ["/container/setpoint"], "wait_for_subscribers": 1},
+        # the agent and the probe
+        parameters={"recording": str(folder), "topics": ["/container/setpoint"], "wait_for_subscribers": 2},
     )
     probe.wait_for(lambda: not replay.running, 60, "the replay to end (the probe spins meanwhile)")
     assert replay.returncode == 0, replay.log_tail()
@@ -214,7 +226,9 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         10,
         "the replayed agent to reach the live run's final goals",
     )
-    replayed = [cv.points_from_pose_array(r.msg, 2, "map") for r in goals]
+    assert len(replayed_setpoints) == len(containers), "the probe heard every replayed setpoint"
+    started = replayed_setpoints[0].t + AGENT_LAG_NS * 1e-9
+    replayed = [cv.points_from_pose_array(r.msg, 2, "map") for r in goals if r.t > started]
     sources = [source(g) for g in replayed]
     worst = max(err for _, err in sources)
     assert worst < 1e-9, f"a replayed goal set no recorded setpoint gives (error {worst:g})"
@@ -223,7 +237,7 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
     assert indices[-1] == len(containers) - 1 or math.isclose(
         float(np.abs(candidates[indices[-1]] - final).max()), 0.0, abs_tol=1e-12
     )
-    live_distinct = {k for k, err in live_sources if err < 1e-9}
+    live_distinct = {k for k, _ in live_sources}
     distinct_setpoints = len({(tuple(q), tuple(X.ravel())) for q, X in containers})
     print(
         f"live run: {len(containers)} setpoints recorded ({distinct_setpoints} distinct), "
