@@ -42,6 +42,8 @@ EXIT_BAD_INPUT = 2
 
 #: Seconds the probe keeps listening after the planner holds, so the last member poses come in.
 SETTLE_S = 0.5
+#: Seconds after which the probe subscribes to the setpoints even without obstacles or members seen.
+WATCH_READY_S = 10.0
 
 
 # ----------------------------------------------------------------------------- nodes
@@ -294,9 +296,14 @@ class _Watcher:
         self.node = Node("ellipsoid_demo_probe", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.node.create_subscription(
-            PoseWithCovarianceStamped, "container/setpoint", self._on_setpoint, qos_for("container/setpoint")
-        )
+        # The planner starts the manoeuvre when container/setpoint has all its subscribers (its
+        # start_subscribers parameter), so this probe subscribes to it only once it sees the
+        # obstacles and the members: then it has the whole run from the first setpoint.
+        self._setpoint_args = (PoseWithCovarianceStamped, "container/setpoint", self._on_setpoint,
+                               qos_for("container/setpoint"))  # fmt: skip
+        self._listening = False
+        self._created = time.monotonic()
+        self._seen_obstacles = self._seen_poses = False
         self.node.create_subscription(
             PoseArray, "formation/poses", self._on_poses, qos_for("formation/poses")
         )
@@ -330,11 +337,22 @@ class _Watcher:
             return
         self.observation.member_t.append(self._time(msg))
         self.observation.members.append(points)
+        self._seen_poses = True
+        self._listen()
+
+    def _listen(self) -> None:
+        """Subscribe to the setpoints once obstacles and members are in (or after WATCH_READY_S)."""
+        ready = self._seen_obstacles and self._seen_poses
+        if not self._listening and (ready or time.monotonic() - self._created > WATCH_READY_S):
+            self._listening = True
+            self.node.create_subscription(*self._setpoint_args)
 
     def _on_obstacles(self, msg: Any) -> None:
         updates, refusals = self._conv.obstacle_updates(msg, self.scenario.n, self.scenario.frame_id)
         if not refusals:
             self._obstacles = self._conv.apply_obstacle_updates(self._obstacles, updates)
+            self._seen_obstacles = True
+            self._listen()
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
@@ -347,6 +365,7 @@ class _Watcher:
 
     def spin_until(self, done: Any, deadline: float) -> bool:
         while not done():
+            self._listen()
             if time.monotonic() > deadline:
                 return False
             self.executor.spin_once(timeout_sec=0.05)
