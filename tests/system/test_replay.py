@@ -114,6 +114,39 @@ def test_replay_keeps_order_spacing_content_and_qos(tmp_path: Path, start_node: 
     assert span_error <= 0.02 + 0.02 * (times[-1] - times[0]) * 1e-9 / RATE
 
 
+def test_replay_from_a_start_point_first_restores_the_latched_state(
+    tmp_path: Path, start_node: Any, probe: Any
+) -> None:
+    folder = tmp_path / "start"
+    t0 = 1_750_000_000_000_000_000
+    sent = [setpoint(i) for i in range(60)]
+    times = [t0 + 20_000_000 * i for i in range(60)]  # 50 Hz over 1.18 s
+    with BagWriter(folder) as bag:
+        latched = RecordedQos(depth=1, durability="transient_local")
+        bag.add_topic(TopicInfo("/obstacles", "visualization_msgs/msg/MarkerArray", (latched,)))
+        bag.add_topic(TopicInfo("/container/setpoint", SETPOINT_TYPE, (RecordedQos(),)))
+        bag.write("/obstacles", serialize_message(obstacle_set(1.0)), t0)
+        bag.write("/obstacles", serialize_message(obstacle_set(1.5)), t0 + 300_000_000)  # in force at 0.5 s
+        bag.write("/obstacles", serialize_message(obstacle_set(2.0)), t0 + 900_000_000)
+        for t, msg in zip(times, sent, strict=True):
+            bag.write("/container/setpoint", serialize_message(msg), t)
+    got = probe.subscribe("/container/setpoint", PoseWithCovarianceStamped, qos=QoSProfile(depth=1000))
+    obstacles = probe.subscribe("/obstacles", MarkerArray, qos=latched_qos(10))
+    replay = start_node(
+        "replay",
+        parameters={"recording": str(folder), "start": 0.5, "rate": 4.0, "wait_for_subscribers": 1},
+    )
+    probe.wait_for(lambda: not replay.running, 30, "the replay to end")
+    assert replay.returncode == 0, replay.log_tail()
+    first = next(i for i, t in enumerate(times) if t >= t0 + 500_000_000)
+    probe.wait_for(lambda: len(got) == len(sent) - first and len(obstacles) == 2, 10, "the replayed tail")
+    for expected, actual in zip(sent[first:], [r.msg for r in got], strict=True):
+        assert_fields_equal(expected, actual)
+    # the obstacles in force at 0.5 s come first, then the later change
+    assert_fields_equal(obstacle_set(1.5), obstacles[0].msg)
+    assert_fields_equal(obstacle_set(2.0), obstacles[1].msg)
+
+
 def test_replay_refuses_bad_input_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert run_replay(str(tmp_path / "missing")) == 2
     empty = tmp_path / "empty"
