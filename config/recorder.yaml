@@ -19,3 +19,4 @@ ellipsoid_recorder:
     flush_period: 0.5              # seconds after which a chunk in progress is written out anyway
     discovery_period: 0.2          # seconds between polls for topics that appeared
     queue_depth: 1000              # subscription history depth (keeps up with bursts)
+    diagnostics_rate: 1.0          # diagnostics (messages, rate, bytes on disk, refused topics), Hz

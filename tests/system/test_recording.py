@@ -158,7 +158,12 @@ def test_recording_read_back_by_rosbags_matches_what_was_published(
     assert (folder / "metadata.yaml").is_file(), "SIGTERM closes the file and writes metadata.yaml"
 
     got = decode_all(folder)
-    assert set(got) == {obstacles_topic, setpoint_topic, poses_topic}
+    # the recorder's own diagnostics are on a default topic too
+    assert set(got) == {obstacles_topic, setpoint_topic, poses_topic, f"{NS}/diagnostics"}
+    statuses = [s for _, m in got[f"{NS}/diagnostics"] for s in m.status]
+    assert statuses and all(s.name == "ellipsoid_recorder: recording" for s in statuses)
+    last = {kv.key: kv.value for kv in statuses[-1].values}
+    assert int(last["messages"]) > 0 and last["output"] == str(folder)
     assert len(got[setpoint_topic]) == len(setpoints)
     for expected, (_, actual) in zip(setpoints, got[setpoint_topic], strict=True):
         assert_fields_equal(expected, actual, setpoint_topic)

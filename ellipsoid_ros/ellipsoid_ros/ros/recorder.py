@@ -23,12 +23,14 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.errors import ParameterError, RecordingError
 from ..io.bag import INFINITE_DURATION_NS, BagWriter, QosProfile, TopicInfo
-from .node_support import TOPIC_QOS, Parameters, ParameterSpec, at_least, greater_than, run_node
+from .conversions import diagnostic_status
+from .node_support import TOPIC_QOS, Parameters, ParameterSpec, at_least, greater_than, qos_for, run_node
 
 __all__ = ["DEFAULT_TOPICS", "Recorder", "default_output", "main", "offered_profile", "subscription_qos"]
 
@@ -110,6 +112,7 @@ SPECS = [
         "discovery_period", 0.2, "seconds between two polls for new topics", check=greater_than(0.0)
     ),
     ParameterSpec("queue_depth", 1000, "subscription history depth", check=at_least(1), read_only=True),
+    ParameterSpec("diagnostics_rate", 1.0, "diagnostics per second", check=greater_than(0.0), read_only=True),
 ]
 
 
@@ -137,6 +140,10 @@ class Recorder(Node):
         self._discover()
         self.create_timer(float(self.params["discovery_period"]), self._discover)
         self.create_timer(min(float(self.params["flush_period"]), 0.5), self.bag.flush_if_due)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", qos_for("diagnostics"))
+        self._last_count = 0
+        self._last_time = time.monotonic()
+        self.create_timer(1.0 / float(self.params["diagnostics_rate"]), self._publish_diagnostics)
         self.get_logger().info(f"recording to {self.bag.folder} ({self.bag.mcap_path.name})")
 
     def _discover(self) -> None:
@@ -182,6 +189,33 @@ class Recorder(Node):
             f"recording {name} [{type_name}] ({qos.reliability.short_key}, {qos.durability.short_key}, "
             f"{len(publishers)} publisher(s))"
         )
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        count = self.bag.message_count
+        rate = (count - self._last_count) / max(now - self._last_time, 1e-9)
+        self._last_count, self._last_time = count, now
+        try:
+            size = self.bag.mcap_path.stat().st_size
+        except OSError:
+            size = 0
+        values: dict[str, Any] = {
+            "output": str(self.bag.folder),
+            "topics_recorded": len(self._recorded),
+            "messages": count,
+            "messages_per_second": rate,
+            "file_bytes_on_disk": size,
+            "not_recorded": ", ".join(sorted(self._refused)),
+        }
+        values.update({f"count {name}": info.message_count for name, info in self.bag.topics.items()})
+        level = "WARN" if self._refused else "OK"
+        message = f"recording {len(self._recorded)} topics" + (
+            f", {len(self._refused)} refused" if self._refused else ""
+        )
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [diagnostic_status(f"{self.get_name()}: recording", level, message, values)]
+        self._diagnostics.publish(array)
 
     def destroy_node(self) -> None:
         """Close the recording (summary, footer, ``metadata.yaml``) before the node goes."""
