@@ -347,3 +347,19 @@ def test_lagging_members_of_a_plan_that_arrives_are_held_on_the_target() -> None
     command = m.tick(2.5, measured=(np.array([3.0, 3.0]), np.eye(2) * 0.5))
     assert m.phase is Phase.HOLDING and m.holding_target and m.reached_target is False
     np.testing.assert_array_equal(command.setpoint_q, [4.0, 4.0])
+
+
+def test_a_moving_obstacle_is_planned_where_it_will_be_at_the_request() -> None:
+    m = Manoeuvre(make_scenario(), OPTIONS)
+    first = m.next_request(0.0)
+    assert first is not None
+    m.accept(first, fake_result(first))
+    moving = dataclasses.replace(obstacle(2.0, 2.0), velocity=np.array([0.5, -0.25]))
+    assert m.set_obstacles({("obs", 0): moving}, t=0.2)
+    request = m.next_request(0.6)  # coalescing and message latency: planned 0.4 s after the sighting
+    assert request is not None
+    (planned,) = request.scenario.obstacles
+    np.testing.assert_allclose(planned.center, [2.2, 1.9])
+    np.testing.assert_allclose(
+        planned.center_at(1.0, request.scenario.t0), [2.2, 1.9] + 0.4 * moving.velocity
+    )

@@ -371,3 +371,36 @@ def test_method_constrained_is_used_when_available_else_refused_in_diagnostics(
             lambda: planner_status(watch).get("plan_reason") == "parameters", 60.0, "a constrained replan"
         )
     assert planner.running
+
+
+def test_a_moving_obstacle_is_replanned_for_at_the_replan_period_not_per_message(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    scenario_path = write_scenario(tmp_path, time={"t0": 0.0, "t1": 8.0, "steps": 400},
+                                   weights={"alpha": 64.0, "beta": 64.0, "gamma_obstacle": 2.0})  # fmt: skip
+    velocity = np.array([0.0, 0.3])
+    started = time.time()
+
+    def moving_set() -> MarkerArray:
+        now = time.time()
+        center = np.array([3.0, -1.0]) + (now - started) * velocity
+        marker = conv.marker_from_ellipsoid(
+            center, np.array(ROCK_Q), ns="test", id=0, frame_id="map", stamp=now
+        )
+        return MarkerArray(markers=[conv.delete_all_marker("map", now), marker])
+
+    watch.publish("obstacles", moving_set())
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.5})
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "moving", 30.0, "a first plan")
+    watch.publish_periodically("obstacles", moving_set, 0.1)  # 10 sets a second, each one moved
+    first = int(planner_status(watch)["replans"])
+    t0 = time.monotonic()
+    watch.wait_for(lambda: time.monotonic() - t0 > 3.0 and planner_status(watch), 10.0, "3 s of motion")
+    status = planner_status(watch)
+    replans = int(status["replans"]) - first
+    print(
+        f"{replans} replans in 3 s for 30 obstacle messages; {status['moving_obstacles']} moving obstacle(s)"
+    )
+    assert status["moving_obstacles"] == "1"  # its velocity is estimated from the sightings
+    assert 3 <= replans <= 8  # about one per replan_period (0.5 s), not one per message
+    assert "obstacles" in status["plan_reason"]

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -203,6 +203,7 @@ class Manoeuvre:
         self.target_version = 0
         self.t_final: float | None = None
         self.obstacles: dict[ObstacleKey, Obstacle] = {}
+        self._obstacles_t = base.t0
         self.plan: Plan | None = None
         self.stats = _Stats()
         self._pending: set[str] = set()
@@ -247,9 +248,14 @@ class Manoeuvre:
         self._pending.add("target")
         return True
 
-    def set_obstacles(self, obstacles: Mapping[ObstacleKey, Obstacle]) -> bool:
-        """Replace the obstacle set; returns whether it differs from the last plan's set."""
+    def set_obstacles(self, obstacles: Mapping[ObstacleKey, Obstacle], t: float | None = None) -> bool:
+        """Replace the obstacle set; returns whether it differs from the last plan's set.
+
+        ``t`` is the manoeuvre time at which the centres hold (default: the current
+        time); a plan requested later moves each obstacle on by its velocity.
+        """
         self.obstacles = dict(obstacles)
+        self._obstacles_t = self.t if t is None else float(t)
         changed = not same_obstacles(self._planned_obstacles, self.obstacles, self.options.geometry_tolerance)
         if changed:
             self._pending.add("obstacles")
@@ -263,6 +269,14 @@ class Manoeuvre:
         self._discretized.clear()
         if self.target is not None and self._hold is None:
             self._pending.add("parameters")
+
+    def _obstacles_at(self, t: float) -> dict[ObstacleKey, Obstacle]:
+        """The obstacles with their centres at time ``t`` (``q_b + (t − t_set)·v``; ARCHITECTURE)."""
+        dt = t - self._obstacles_t
+        return {
+            key: replace(ob, center=ob.center + dt * ob.velocity) if ob.moving and dt != 0.0 else ob
+            for key, ob in self.obstacles.items()
+        }
 
     @property
     def pending(self) -> frozenset[str]:
@@ -308,7 +322,7 @@ class Manoeuvre:
             q0=self.q.copy(),
             X0=self.X.copy(),
             target=self.target,
-            obstacles=tuple(self.obstacles.values()),
+            obstacles=tuple(self._obstacles_at(t).values()),
         )
         reasons = tuple(sorted(self._pending))
         request = PlanRequest(
@@ -355,7 +369,7 @@ class Manoeuvre:
         self._planned_obstacles = dict(self.plan.request.obstacles) if self.plan is not None else {}
         if "obstacles" in request.reasons:
             self._last_obstacle_request_t = request.t_start
-        self.set_obstacles(self.obstacles)
+        self.set_obstacles(self.obstacles, self._obstacles_t)
 
     def _finish(self, request: PlanRequest) -> None:
         if self._in_flight is None or self._in_flight.id != request.id:

@@ -69,6 +69,7 @@ class PlannerConfig:
     layout: tuple[float, ...]
     tube_markers: int
     start_wait: float
+    estimate_obstacle_velocity: bool
     start_subscribers: int
     target_tolerance_center: float
     target_tolerance_configuration: float
@@ -93,6 +94,13 @@ def _number(
             f"parameter '{name}': expected a number {'>' if strict else '>='} {minimum:g}, got {number:g}"
         )
     return number
+
+
+def _flag(values: Mapping[str, Any], name: str) -> bool:
+    value = values[name]
+    if not isinstance(value, bool):
+        raise ParameterError(f"parameter '{name}': expected true or false, got {value!r}")
+    return value
 
 
 def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) -> PlannerConfig:
@@ -195,6 +203,7 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         layout=layout,
         tube_markers=tube,
         start_wait=_number(values, "start_wait", minimum=0.0),
+        estimate_obstacle_velocity=_flag(values, "estimate_obstacle_velocity"),
         start_subscribers=start_subscribers,
         target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
         target_tolerance_configuration=_number(
@@ -223,6 +232,7 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "layout": [],
         "tube_markers": 12,
         "start_wait": 2.0,
+        "estimate_obstacle_velocity": True,
         "start_subscribers": 1,
         "target_tolerance.center": target.tolerance_center if target else 0.05,
         "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
@@ -260,6 +270,9 @@ class PlannerNode(Node):
         self._stop = False
         self._refusals = RefusalLog(self.get_logger())
         self._raw_obstacles: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._velocities: dict[tuple[str, int], np.ndarray] = {}
+        self._obstacle_stamps: dict[tuple[str, int], float] = {}
+        self._obstacles_time = scenario.t0
         self._obstacle_change_at: float | None = None  # monotonic time of the message that changed the set
         self._request_started: dict[int, float] = {}
         self._solve_times: dict[int, float] = {}  # the solver's own time
@@ -375,19 +388,19 @@ class PlannerNode(Node):
             self._clock_started = True
 
     def _rebuild_obstacles(self) -> None:
-        """Obstacles for the core from the raw geometry (called under the lock)."""
+        """Obstacles for the core from the raw geometry and velocities (called under the lock)."""
         gamma = self.config.base.weights.gamma_obstacle
         obstacles = {
             key: Obstacle(
                 center=center,
                 configuration=Q,
-                velocity=np.zeros_like(center),
+                velocity=self._velocities.get(key, np.zeros_like(center)),
                 gamma=gamma,
                 name=f"{key[0]}/{key[1]}",
             )
             for key, (center, Q) in self._raw_obstacles.items()
         }
-        if self.manoeuvre.set_obstacles(obstacles):
+        if self.manoeuvre.set_obstacles(obstacles, self._obstacles_time):
             self._obstacle_change_at = time.monotonic()
 
     def _on_obstacles(self, msg: MarkerArray) -> None:
@@ -402,11 +415,41 @@ class PlannerNode(Node):
                 refusals[0].kind, f"{refusals[0].reason} (array of {len(msg.markers)} refused)"
             )
             return
+        # When the centres held: the markers' stamp (the sender's clock), if it is a plausible one.
+        wall = self.get_clock().now().nanoseconds * 1e-9
+        stamps = [conv.seconds_from_stamp(m.header.stamp) for m in msg.markers]
+        stamp = max(stamps, default=0.0)
+        if not 0.0 <= wall - stamp <= 5.0:
+            stamp = wall
         with self._lock:
             self._obstacles_seen = True
-            self._raw_obstacles = conv.apply_obstacle_updates(self._raw_obstacles, updates)
+            old = self._raw_obstacles
+            self._raw_obstacles = conv.apply_obstacle_updates(old, updates)
+            self._estimate_velocities(old, stamp)
+            self._obstacles_time = self._now() - (wall - stamp)
             self._rebuild_obstacles()
             self._wake.notify()
+
+    def _estimate_velocities(
+        self, old: Mapping[tuple[str, int], tuple[np.ndarray, np.ndarray]], stamp: float
+    ) -> None:
+        """Velocity of each obstacle from its last two sightings (a publisher resends moving ones)."""
+        tol = self.config.geometry_tolerance
+        for key, (center, Q) in self._raw_obstacles.items():
+            before, seen = old.get(key), self._obstacle_stamps.get(key)
+            if not self.config.estimate_obstacle_velocity or before is None or seen is None:
+                self._velocities[key] = np.zeros_like(center)
+            elif stamp - seen > 1e-3 and np.linalg.norm(before[1] - Q) <= tol:
+                moved = center - before[0]
+                still = np.linalg.norm(moved) <= tol
+                self._velocities[key] = np.zeros_like(center) if still else moved / (stamp - seen)
+            elif np.linalg.norm(before[1] - Q) > tol:
+                self._velocities[key] = np.zeros_like(center)  # another shape: a new obstacle
+            if seen is None or stamp - seen > 1e-3:
+                self._obstacle_stamps[key] = stamp
+        for key in set(self._velocities) - set(self._raw_obstacles):
+            self._velocities.pop(key, None)
+            self._obstacle_stamps.pop(key, None)
 
     def _on_target(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -732,6 +775,7 @@ class PlannerNode(Node):
                 "reached_target": m.reached_target if m.reached_target is not None else "",
                 "holding_target": m.holding_target,
                 "obstacles": len(m.obstacles),
+                "moving_obstacles": sum(ob.moving for ob in m.obstacles.values()),
                 "replans": m.stats.replans_accepted,
                 "replans_failed": m.stats.replans_failed,
                 "replans_discarded": m.stats.replans_discarded,
