@@ -48,8 +48,11 @@ import scenarios as bsc
 
 from ellipsoid_ros.core.results import CONSTRAINT_KEYS, Trajectory
 
-#: IPOPT barrier strategies tried for every constrained solve.
+#: IPOPT barrier strategies tried for every constrained solve (the first is IPOPT's default).
 IPOPT_STRATEGIES = ("monotone", "adaptive")
+
+#: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
+SLOW_SOLVE_S = 5.0
 
 
 def _optional(module: str, name: str) -> Any:
@@ -215,6 +218,12 @@ def _ipopt_runs(
     out: dict[str, Any] = {"strategies": {}}
     problems = problems if problems is not None else {}
     for strategy in IPOPT_STRATEGIES:
+        if strategy != IPOPT_STRATEGIES[0]:
+            first = out["strategies"][IPOPT_STRATEGIES[0]]
+            if first["success"] and first["ipopt_s"] > SLOW_SOLVE_S:
+                # A slow but successful default solve is not retried (bench budget); noted in the table.
+                out["skipped"] = f"{strategy}: not run (default succeeded in {first['ipopt_s']:.0f} s)"
+                continue
         problem = problems.get(strategy)
         if problem is None:
             problem = ipb.build_constrained(scenario, options={"ipopt.mu_strategy": strategy})
@@ -223,7 +232,7 @@ def _ipopt_runs(
             problem = ipb.with_obstacles_moved(problem, scenario)
         x0 = ipb.initial_guess_vector(problem, guess.q, guess.X, guess.u, guess.U)
         runs = [ipb.solve(problem, x0)]
-        if runs[0].ipopt_time_s < 5.0:
+        if runs[0].ipopt_time_s < SLOW_SOLVE_S:
             runs += [ipb.solve(problem, x0) for _ in range(repeats - 1)]
         r = runs[-1]
         judged = _judge(scenario, _trajectory(scenario, r.q, r.X, r.u, r.U))
@@ -233,6 +242,7 @@ def _ipopt_runs(
             "iterations": r.iterations,
             "ipopt_s": statistics.median(x.ipopt_time_s for x in runs),
             "wall_s": statistics.median(x.wall_time_s for x in runs),
+            "runs": len(runs),
             "build_s": problem.build_time_s,
             "objective": r.objective,
             "variables": problem.n_variables,
@@ -248,10 +258,19 @@ def _ipopt_runs(
 def _project_run(
     solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None
 ) -> tuple[dict[str, Any], Any]:
-    t, result = median_time(lambda: solve_constrained(scenario, warm_start=warm_start), repeats)
+    times = []
+    result = None
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = solve_constrained(scenario, warm_start=warm_start)
+        times.append(time.perf_counter() - started)
+        if times[-1] > SLOW_SOLVE_S:
+            break
+    assert result is not None
     judged = _judge(scenario, result.trajectory)
     return {
-        "time_s": t,
+        "time_s": statistics.median(times),
+        "runs": len(times),
         "reported_solve_time_s": float(result.solve_time_s),
         "converged": bool(result.converged),
         "iterations": int(result.iterations),
@@ -295,9 +314,12 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
         warm_guess = guess
         warm_source = "cold initial guess (project solver not available)"
     perturbations = [("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems)]
-    if scenario.n == 2:
-        perturbations.append(("obstacle added near the path", bsc.added_obstacle(scenario), None))
     case["warm"] = []
+    if scenario.n == 2:
+        try:
+            perturbations.append(("obstacle added near the path", bsc.added_obstacle(scenario), None))
+        except RuntimeError as exc:  # no free place (dense obstacle sets): say so in the table
+            case["warm_skipped"] = str(exc)
     for label, perturbed, reuse in perturbations:
         entry: dict[str, Any] = {"perturbation": label, "initial_guess": warm_source}
         entry["ipopt"] = _ipopt_runs(perturbed, warm_guess, repeats, dict(reuse) if reuse else None)
@@ -309,21 +331,22 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     return case
 
 
-def constrained_cases() -> list[tuple[str, Any]]:
-    """The scenarios of the constrained bench, in table order."""
-    return [
+def constrained_cases(quick: bool = False) -> list[tuple[str, Any]]:
+    """The scenarios of the constrained bench, in table order (``quick``: the first three)."""
+    cases = [
         ("paper", bsc.paper("constrained")),
         ("3-D", bsc.three_d("constrained")),
         ("1 obstacle", bsc.generated_obstacles(1)),
         ("5 obstacles", bsc.generated_obstacles(5)),
         ("20 obstacles", bsc.generated_obstacles(20)),
     ]
+    return cases[:3] if quick else cases
 
 
-def bench_constrained(repeats: int = 3) -> dict[str, Any]:
+def bench_constrained(repeats: int = 3, quick: bool = False) -> dict[str, Any]:
     """Constrained method vs IPOPT, cold and warm, on every case of :func:`constrained_cases`."""
     cases = []
-    for name, scenario in constrained_cases():
+    for name, scenario in constrained_cases(quick):
         try:
             cases.append(_constrained_case(name, scenario, repeats))
         except Exception as exc:

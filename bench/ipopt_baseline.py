@@ -10,10 +10,15 @@ minimise ``J_h`` with ``γ_b = 0``::
 
     J_h = Σ_k h (α‖u_k‖² + β‖U_k‖_F² + γ_X‖X_k − X_ref‖_F²) + λ_q‖q_N − q_T‖² + λ_X‖X_N − X_T‖_F²
 
-subject to, at every step ``k = 1..N``:
+subject to the constraints of ``core.ilqr`` (same defaults: ``substeps = 8``,
+``margin = 1e-6``, the target set enforced). The size and clearance constraints
+hold at the check points ``t_k + j h / S`` (``j = 0..S−1``) and ``t1``, where the
+state under the held control is ``A_d(σ) q_k + B_d(σ) u_k`` (linear in the
+variables, so exact); every inequality is tightened by ``margin``:
 
-* (3) ``‖u_k‖² ≤ μ²`` and ``‖U_k‖_F² ≤ ν²`` (``k = 0..N−1``), when finite;
-* (4), (5) ``r_max² I − X_k X_kᵀ ⪰ 0`` and ``X_k X_kᵀ − r_min² I ⪰ 0``, written as
+* (3) ``‖u_k‖² ≤ (μ − margin)²`` and ``‖U_k‖_F² ≤ (ν − margin)²``, when finite;
+* target set ``‖q_N − q_T‖² ≤ (ε_q − margin)²``, ``‖X_N X_Nᵀ − Q_T‖_F² ≤ (ε_Q − margin)²``;
+* (4), (5) ``r_max² I − X Xᵀ ⪰ 0`` and ``X Xᵀ − r_min² I ⪰ 0`` (bounds tightened), written as
   ``e_j(M) ≥ 0`` for ``j = 1..n``, the coefficients of the characteristic
   polynomial of the symmetric matrix ``M`` (elementary symmetric functions of its
   eigenvalues, from the traces of its powers by Newton's identities). A symmetric
@@ -23,9 +28,10 @@ subject to, at every step ``k = 1..N``:
   dimension. In 2-D it is the trace/determinant test. Where several eigenvalues
   sit on a bound at once the constraint gradients are linearly dependent (LICQ
   fails there); IPOPT copes with that in practice;
-* (6) exact clearance, for every obstacle ``b``, with an auxiliary ``l_{bk} ∈ Rⁿ``::
+* (6) exact clearance, for every obstacle ``b`` and check point ``p`` (time ``t_p``,
+  state ``q_p, X_p``), with an auxiliary ``l_{bp} ∈ Rⁿ``::
 
-      ‖l‖² = 1,   ⟨l, q_k − q_b(t_k)⟩ − sqrt(‖X_kᵀ l‖² + ε) − sqrt(lᵀ Q_b l + ε) ≥ δ.
+      ‖l‖² = 1,   ⟨l, q_p − q_b(t_p)⟩ − sqrt(‖X_pᵀ l‖² + ε) − sqrt(lᵀ Q_b l + ε) ≥ δ + margin.
 
   Why this is ``sd ≥ δ`` (MATH §3): write ``g(l) = ⟨l, d⟩ − ‖X_kᵀl‖ − ‖Q_b^{1/2}l‖``
   (``ε = 0``); ``sd = max_{‖l‖=1} g``, so some unit ``l`` has ``g(l) ≥ δ`` exactly
@@ -113,10 +119,10 @@ def _require_casadi() -> None:
 class IpoptProblem:
     """A built NLP: the CasADi solver, its bounds, and the layout of the decision vector.
 
-    The layout of ``x`` is ``[q (n, N+1), X (n, n(N+1)), u (m, N), U (m, nN), l (n, nb·N)]``,
+    The layout of ``x`` is ``[q (n, N+1), X (n, n(N+1)), u (m, N), U (m, nN), l (n, nb·P)]``,
     each block flattened column-major (CasADi's order); ``X_k`` is columns
-    ``kn … kn+n−1`` of the ``X`` block, ``U_k`` likewise, and ``l_{bk}`` (``k = 1..N``)
-    is column ``(k−1)·nb + b`` of the ``l`` block.
+    ``kn … kn+n−1`` of the ``X`` block, ``U_k`` likewise, and ``l_{bp}`` for check point
+    ``p`` (ordered as :func:`check_points`) is column ``p·nb + b`` of the ``l`` block.
     """
 
     kind: str
@@ -134,6 +140,8 @@ class IpoptProblem:
     offsets: dict[str, tuple[int, int]] = field(default_factory=dict)
     epsilon: float = 1e-12
     scenario: Any = None
+    point_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    point_maps: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
     @property
     def n_variables(self) -> int:
@@ -166,14 +174,8 @@ class IpoptResult:
     x: np.ndarray
 
 
-def _offsets(n: int, m: int, N: int, nb: int, with_l: bool) -> dict[str, tuple[int, int]]:
-    sizes = {
-        "q": n * (N + 1),
-        "X": n * n * (N + 1),
-        "u": m * N,
-        "U": m * n * N,
-        "l": n * nb * N if with_l else 0,
-    }
+def _offsets(n: int, m: int, N: int, l_columns: int) -> dict[str, tuple[int, int]]:
+    sizes = {"q": n * (N + 1), "X": n * n * (N + 1), "u": m * N, "U": m * n * N, "l": n * l_columns}
     out: dict[str, tuple[int, int]] = {}
     start = 0
     for key, size in sizes.items():
@@ -199,26 +201,63 @@ def _elementary_symmetric(M: Any, n: int) -> list[Any]:
 
 def _grid_obstacles(scenario: Any, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres on the grid ``t_first … t_{first+N−1}`` ``(n, nb·N)``, ``vec Q_b`` ``(n², nb)``, ``γ_b``."""
-    N, n = scenario.steps, scenario.n
+    N = scenario.steps
+    return _obstacles_at(scenario, scenario.times[first : first + N])
+
+
+def _obstacles_at(scenario: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres at ``times`` as columns ``p·nb + b`` ``(n, nb·P)``, ``vec Q_b`` ``(n², nb)``, ``γ_b``."""
+    n = scenario.n
     nb = len(scenario.obstacles)
-    times = scenario.times[first : first + N]
-    centers = np.zeros((N, nb, n))
+    centers = np.zeros((times.size, nb, n))
     for b, ob in enumerate(scenario.obstacles):
         centers[:, b, :] = ob.center_at(times, scenario.t0)
-    flat_centers = centers.reshape(N * nb, n).T  # column (k·nb + b)
-    configs = np.zeros((n * n, max(nb, 0)))
+    flat_centers = centers.reshape(times.size * nb, n).T
+    configs = np.zeros((n * n, nb))
     for b, ob in enumerate(scenario.obstacles):
         configs[:, b] = ob.configuration.reshape(-1, order="F")
     return np.ascontiguousarray(flat_centers), configs, scenario.obstacle_gammas()
 
 
-def _common(scenario: Any, with_l: bool) -> tuple[Any, ...]:
+def check_points(scenario: Any, substeps: int) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """The check points of (4)–(6), as in ``core.ilqr`` (``t_k + j h / substeps`` and ``t1``).
+
+    Returns the times, ordered as the NLP orders the points — first the samples
+    ``t_1 … t_N``, then for ``j = 1 … substeps − 1`` the points ``t_k + j h / substeps``
+    (``k = 0 … N−1``) — and the maps ``(A_d(j h / S), B_d(j h / S))`` of the intra-step
+    points (the state there is ``A_d(σ) q_k + B_d(σ) u_k``, exact under the held control).
+    ``t_0`` is left out: the initial state is fixed.
+    """
+    from ellipsoid_ros.core.dynamics import discretize
+
+    t = scenario.times
+    times = [t[1:]]
+    maps = []
+    for j in range(1, substeps):
+        sigma = scenario.h * j / substeps
+        maps.append(discretize(scenario.A, scenario.B, sigma))
+        times.append(t[:-1] + sigma)
+    return np.concatenate(times), maps
+
+
+def _states_at_points(
+    q: np.ndarray, X: np.ndarray, u: np.ndarray, U: np.ndarray, maps: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(q, X)`` at the check points of :func:`check_points` (numpy, for the initial guess)."""
+    qs = [q[1:]]
+    Xs = [X[1:]]
+    for A_s, B_s in maps:
+        qs.append(q[:-1] @ A_s.T + u @ B_s.T)
+        Xs.append(np.einsum("ij,kjl->kil", A_s, X[:-1]) + np.einsum("ij,kjl->kil", B_s, U))
+    return np.concatenate(qs), np.concatenate(Xs)
+
+
+def _common(scenario: Any, with_l: bool, l_columns: int = 0) -> tuple[Any, ...]:
     """Symbols, blocks and dynamics equalities shared by both problems."""
     from ellipsoid_ros.core.dynamics import discretize
 
     n, m, N = scenario.n, scenario.m, scenario.steps
-    nb = len(scenario.obstacles) if with_l else 0
-    off = _offsets(n, m, N, nb, with_l)
+    off = _offsets(n, m, N, l_columns if with_l else 0)
     x = ca.SX.sym("x", off["l"][1])
 
     def block(key: str, rows: int) -> Any:
@@ -267,13 +306,20 @@ def _tracking_cost(scenario: Any, q: Any, X: Any, u: Any, U: Any) -> Any:
 def build_constrained(
     scenario: Any,
     *,
+    substeps: int = 8,
+    margin: float = 1e-6,
+    enforce_target: bool = True,
     epsilon: float = 1e-12,
     unit: str = "sphere",
     options: dict[str, Any] | None = None,
 ) -> IpoptProblem:
     """The exact-clearance NLP of the module docstring for ``scenario`` (its ``γ_b`` are ignored).
 
-    Obstacle centres on the grid and their configurations are solver parameters, so
+    ``substeps``, ``margin`` and ``enforce_target`` mean what they mean in
+    ``core.ilqr.ConstrainedOptions`` (defaults equal): the size and clearance
+    constraints hold at ``substeps`` points per step, every inequality is tightened
+    by ``margin``, and the terminal state must lie in the target set ``M``. Obstacle
+    centres at the check points and their configurations are solver parameters, so
     :func:`with_obstacles_moved` can reuse one build for moved obstacles.
     """
     _require_casadi()
@@ -281,7 +327,9 @@ def build_constrained(
     n, m, N = scenario.n, scenario.m, scenario.steps
     nb = len(scenario.obstacles)
     c = scenario.constraints
-    x, off, q, X, u, U, L, g_dyn = _common(scenario, with_l=True)
+    times, maps = check_points(scenario, substeps)
+    n_points = times.size
+    x, off, q, X, u, U, L, g_dyn = _common(scenario, with_l=True, l_columns=nb * n_points)
     g: list[Any] = list(g_dyn)
     lbg: list[np.ndarray] = [np.zeros(g_dyn[0].numel()), np.zeros(g_dyn[1].numel())]
     ubg: list[np.ndarray] = [np.zeros(g_dyn[0].numel()), np.zeros(g_dyn[1].numel())]
@@ -292,27 +340,36 @@ def build_constrained(
         lbg.append(np.full(expr.numel(), lower))
         ubg.append(np.full(expr.numel(), upper))
 
+    # States at the check points: samples 1..N, then the intra-step points (linear in the variables).
+    q_pts = [q[:, 1:]]
+    X_pts = [ca.reshape(X[:, n:], n * n, N)]
+    for A_s, B_s in maps:
+        q_pts.append(ca.mtimes(ca.DM(A_s), q[:, :-1]) + ca.mtimes(ca.DM(B_s), u))
+        Xj = ca.mtimes(ca.DM(A_s), X[:, :-n]) + ca.mtimes(ca.DM(B_s), U)
+        X_pts.append(ca.reshape(Xj, n * n, N))
+    q_all = ca.horzcat(*q_pts)  # (n, P)
+    X_all = ca.horzcat(*X_pts)  # (n², P), column p = vec X at point p
     # (3) controls
     if math.isfinite(c.mu):
-        add(ca.sum1(u**2), -np.inf, c.mu**2)
+        add(ca.sum1(u**2), -np.inf, (c.mu - margin) ** 2)
     if math.isfinite(c.nu):
-        add(ca.sum1(ca.reshape(U, m * n, N) ** 2), -np.inf, c.nu**2)
-    # (4), (5) sizes, k = 1..N, via a mapped per-step function
+        add(ca.sum1(ca.reshape(U, m * n, N) ** 2), -np.inf, (c.nu - margin) ** 2)
+    # (4), (5) sizes at every check point, via a mapped per-point function
     if math.isfinite(c.r_max) or c.r_min > 0.0:
         Xk = ca.SX.sym("Xk", n, n)
         Qk = ca.mtimes(Xk, Xk.T)
         terms = []
         if math.isfinite(c.r_max):
-            terms += _elementary_symmetric(c.r_max**2 * ca.SX.eye(n) - Qk, n)
+            terms += _elementary_symmetric((c.r_max - margin) ** 2 * ca.SX.eye(n) - Qk, n)
         if c.r_min > 0.0:
-            terms += _elementary_symmetric(Qk - c.r_min**2 * ca.SX.eye(n), n)
+            terms += _elementary_symmetric(Qk - (c.r_min + margin) ** 2 * ca.SX.eye(n), n)
         size_fn = ca.Function("size", [ca.vec(Xk)], [ca.vertcat(*terms)])
-        add(size_fn.map(N)(ca.reshape(X[:, n:], n * n, N)), 0.0, np.inf)
-    # (6) exact clearance with the auxiliary vectors, k = 1..N
-    P = ca.SX.sym("p", n * nb * N + n * n * nb)
+        add(size_fn.map(n_points)(X_all), 0.0, np.inf)
+    # (6) exact clearance with the auxiliary vectors, every obstacle and check point
+    P = ca.SX.sym("p", n * nb * n_points + n * n * nb)
     if nb > 0:
-        centers = ca.reshape(P[: n * nb * N], n, nb * N)
-        configs = ca.reshape(P[n * nb * N :], n * n, nb)
+        centers = ca.reshape(P[: n * nb * n_points], n, nb * n_points)
+        configs = ca.reshape(P[n * nb * n_points :], n * n, nb)
         qs, Xs, ls, cs, Qs = (
             ca.SX.sym("q", n),
             ca.SX.sym("X", n, n),
@@ -327,27 +384,34 @@ def build_constrained(
         )
         clear_fn = ca.Function(
             "clearance", [qs, ca.vec(Xs), ls, cs, ca.vec(Qs)], [clearance, ca.sumsqr(ls)]
-        ).map(N * nb)
-        q_rep = ca.repmat(q[:, 1:], nb, 1)  # stack nb copies, then reshape to one column per (k, b)
-        q_pairs = ca.reshape(q_rep, n, N * nb)
-        X_vec = ca.reshape(X[:, n:], n * n, N)
-        X_pairs = ca.reshape(ca.repmat(X_vec, nb, 1), n * n, N * nb)
-        Q_pairs = ca.repmat(configs, 1, N)
+        ).map(n_points * nb)
+        # nb copies of every point, one column per (point p, obstacle b) at index p·nb + b
+        q_pairs = ca.reshape(ca.repmat(q_all, nb, 1), n, n_points * nb)
+        X_pairs = ca.reshape(ca.repmat(X_all, nb, 1), n * n, n_points * nb)
+        Q_pairs = ca.repmat(configs, 1, n_points)
         gap, norm2 = clear_fn(q_pairs, X_pairs, L, centers, Q_pairs)
-        add(gap, c.delta, np.inf)
+        add(gap, c.delta + margin, np.inf)
         if unit == "ball" and c.delta > 0.0:
             add(norm2, -np.inf, 1.0)
         else:
             add(norm2, 1.0, 1.0)
+    # the target set M (MATH §3)
+    target = scenario.require_target()
+    if enforce_target:
+        add(ca.sumsqr(q[:, N] - ca.DM(target.center)), -np.inf, (target.tolerance_center - margin) ** 2)
+        X_N = X[:, n * N :]
+        add(
+            ca.sumsqr(ca.mtimes(X_N, X_N.T) - ca.DM(target.configuration)),
+            -np.inf,
+            (target.tolerance_configuration - margin) ** 2,
+        )
     J = _tracking_cost(scenario, q, X, u, U)
     nlp = {"x": x, "f": J, "g": ca.vertcat(*g), "p": P}
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
     solver = ca.nlpsol("constrained", "ipopt", nlp, opts)
     lbx, ubx = _fixed_start_bounds(scenario, off, x.numel())
-    centers_np, configs_np, _ = _grid_obstacles(scenario, first=1)
-    parameters = np.concatenate([centers_np.reshape(-1, order="F"), configs_np.reshape(-1, order="F")])
-    return IpoptProblem(
+    problem = IpoptProblem(
         kind="constrained",
         solver=solver,
         n=n,
@@ -358,20 +422,29 @@ def build_constrained(
         ubx=ubx,
         lbg=np.concatenate(lbg),
         ubg=np.concatenate(ubg),
-        parameters=parameters,
-        build_time_s=time.perf_counter() - started,
+        parameters=np.zeros(0),
+        build_time_s=0.0,
         offsets=off,
         epsilon=epsilon,
         scenario=scenario,
+        point_times=times,
+        point_maps=maps,
     )
+    problem.parameters = _parameters(problem, scenario)
+    problem.build_time_s = time.perf_counter() - started
+    return problem
+
+
+def _parameters(problem: IpoptProblem, scenario: Any) -> np.ndarray:
+    centers, configs, _ = _obstacles_at(scenario, problem.point_times)
+    return np.concatenate([centers.reshape(-1, order="F"), configs.reshape(-1, order="F")])
 
 
 def with_obstacles_moved(problem: IpoptProblem, scenario: Any) -> IpoptProblem:
     """The same built solver for a scenario that differs only in obstacle centres/configurations/q0/X0."""
     if len(scenario.obstacles) != problem.n_obstacles or scenario.steps != problem.steps:
         raise ValueError("with_obstacles_moved: the number of obstacles and steps must not change")
-    centers_np, configs_np, _ = _grid_obstacles(scenario, first=1)
-    parameters = np.concatenate([centers_np.reshape(-1, order="F"), configs_np.reshape(-1, order="F")])
+    parameters = _parameters(problem, scenario)
     lbx, ubx = _fixed_start_bounds(scenario, problem.offsets, problem.n_variables)
     new = IpoptProblem(**{**problem.__dict__})
     new.parameters, new.lbx, new.ubx, new.scenario = parameters, lbx, ubx, scenario
@@ -498,7 +571,7 @@ def initial_guess_vector(
     problem: IpoptProblem, q: np.ndarray, X: np.ndarray, u: np.ndarray, U: np.ndarray
 ) -> np.ndarray:
     """The decision vector of a trajectory; each ``l_{bk}`` starts at the ``sd`` maximiser for that state."""
-    off, n, N = problem.offsets, problem.n, problem.steps
+    off, n = problem.offsets, problem.n
     x0 = np.zeros(problem.n_variables)
 
     def put(key: str, array: np.ndarray) -> None:
@@ -512,11 +585,13 @@ def initial_guess_vector(
     nb = problem.n_obstacles
     if problem.kind == "constrained" and nb > 0:
         scenario = problem.scenario
-        centers, _, _ = _grid_obstacles(scenario, first=1)  # (n, nb·N), column k·nb + b
-        d = np.repeat(np.asarray(q)[1:], nb, axis=0) - centers.T
-        Qk = np.einsum("kij,klj->kil", X[1:], X[1:])
-        Qc = np.repeat(Qk, nb, axis=0)
-        Qb = np.tile(np.stack([ob.configuration for ob in scenario.obstacles]), (N, 1, 1))
+        q_pts, X_pts = _states_at_points(
+            np.asarray(q), np.asarray(X), np.asarray(u), np.asarray(U), problem.point_maps
+        )
+        centers, _, _ = _obstacles_at(scenario, problem.point_times)  # (n, nb·P), column p·nb + b
+        d = np.repeat(q_pts, nb, axis=0) - centers.T
+        Qc = np.repeat(np.einsum("kij,klj->kil", X_pts, X_pts), nb, axis=0)
+        Qb = np.tile(np.stack([ob.configuration for ob in scenario.obstacles]), (q_pts.shape[0], 1, 1))
         _, l = sd_witness(d, Qc, Qb, resolution=720 if n == 2 else 1500)
         put("l", l.T.reshape(-1, order="F"))
     return x0

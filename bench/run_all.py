@@ -126,7 +126,7 @@ def _child(name: str, out: Path, quick: bool) -> int:
     if name.startswith("paper"):
         result = bs.bench_paper(repeats=10 if quick else 30)
     elif name == "constrained":
-        result = bs.bench_constrained(repeats=1 if quick else 3)
+        result = bs.bench_constrained(repeats=1 if quick else 3, quick=quick)
     elif name == "scaling":
         result = bs.bench_scaling(
             steps=(50, 100) if quick else (50, 100, 200, 400), repeats=1 if quick else 3
@@ -274,6 +274,8 @@ def _constrained_row(name: str, kind: str, entry: dict[str, Any]) -> str:
         f"{k}: {_ms(v['ipopt_s'])} ms/{v['iterations']} it{'' if v['success'] else ' (' + v['status'] + ')'}"
         for k, v in ipopt["strategies"].items()
     )
+    if ipopt.get("skipped"):
+        strategies += f"; {ipopt['skipped']}"
     return (
         f"| {name} | {kind} | {p_time} | {p_iter} | {_ms(best['ipopt_s'])} ({ipopt['best']}) | "
         f"{_x(ratio)} {_met(speed_ok)} | {p_cost} | {_num(best.get('cost'), '.6f')} | "
@@ -296,7 +298,8 @@ def _constrained_section(data: Any) -> list[str]:
     lines = [
         "### Constrained method vs IPOPT (exact clearance), cold and warm",
         "",
-        f"Median of {data['repeats']} runs each. Project = `core.ilqr.solve_constrained` (wall time of the "
+        f"Median of {data['repeats']} runs each (a solve over 5 s runs once). "
+        "Project = `core.ilqr.solve_constrained` (wall time of the "
         "call); IPOPT = its own `t_wall_total`, the faster of its `monotone` (default) and `adaptive` "
         "barrier strategies among those that succeeded (both listed). Costs are `core.cost.sampled_cost`, "
         "violations `core.certificate.certify` (largest of the five constraint violations, in length "
@@ -314,6 +317,8 @@ def _constrained_section(data: Any) -> list[str]:
         lines.append(_constrained_row(case["name"], "cold", case["cold"]))
         for entry in case.get("warm", []):
             lines.append(_constrained_row(case["name"], f"warm: {entry['perturbation']}", entry))
+        if case.get("warm_skipped"):
+            lines.append(f"| {case['name']} | warm: obstacle added | not run: {case['warm_skipped']} |")
     lines += ["", f"Cold initial guess (both solvers): {'; '.join(sorted(guesses))}.", ""]
     return lines
 

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ellipsoid_ros.core.scenario import Scenario, scenario_from_dict
+from ellipsoid_ros.core.scenario import Obstacle, Scenario, scenario_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = REPO / "config" / "scenarios"
@@ -171,7 +171,7 @@ def moved_obstacle(scenario: Scenario, index: int = 0, shift: float = 0.15) -> S
     direction[0], direction[1] = -axis[1], axis[0]
     obstacles = list(scenario.obstacles)
     ob = obstacles[index]
-    obstacles[index] = type(ob)(
+    obstacles[index] = Obstacle(
         center=ob.center + shift * direction,
         configuration=ob.configuration,
         velocity=ob.velocity,
@@ -181,24 +181,47 @@ def moved_obstacle(scenario: Scenario, index: int = 0, shift: float = 0.15) -> S
     return scenario.replace(obstacles=tuple(obstacles))
 
 
-def added_obstacle(scenario: Scenario, fraction: float = 0.7, offset: float = -0.3) -> Scenario:
-    """Perturbation for warm starts: a small round obstacle added near the path at ``fraction`` of it."""
+def added_obstacle(scenario: Scenario, radius: float = 0.15) -> Scenario:
+    """Perturbation for warm starts: a round obstacle added near the straight path.
+
+    The candidate place closest to the path (offsets 0.1 … 1.0 across it, at 25–80 %
+    of its length, nearest 65 % first) that keeps the same spacing rules as :func:`generated_obstacles`
+    (clear of the start, the target and, by a container's smallest width, of every
+    other obstacle), so the perturbed problem stays feasible.
+    """
     target = scenario.require_target()
+    c = scenario.constraints
+    r_max = c.r_max if math.isfinite(c.r_max) else 1.0
     axis = target.center - scenario.q0
     length = float(np.linalg.norm(axis))
     axis = axis / length
     normal = np.zeros(scenario.n)
     normal[0], normal[1] = -axis[1], axis[0]
-    center = scenario.q0 + fraction * length * axis + offset * normal
-    ob0 = scenario.obstacles[0]
-    new = type(ob0)(
-        center=center,
-        configuration=0.04 * np.eye(scenario.n),
-        velocity=np.zeros(scenario.n),
-        gamma=0.0,
-        name="added",
-    )
-    return scenario.replace(obstacles=(*scenario.obstacles, new))
+    candidates = [
+        (abs(offset), abs(fraction - 0.65), fraction, offset)
+        for fraction in np.arange(0.25, 0.80, 0.05)
+        for offset in np.arange(-1.0, 1.01, 0.1)
+        if abs(offset) >= 0.1  # near the path, not on it: the warm start must bend, not reverse
+    ]
+    for _, _, fraction, offset in sorted(candidates):
+        center = scenario.q0 + fraction * length * axis + offset * normal
+        ends = min(np.linalg.norm(center - scenario.q0), np.linalg.norm(center - target.center))
+        if ends < radius + r_max + c.delta + 0.1:
+            continue
+        gap = radius + 2 * c.r_min + 2 * c.delta + 0.1
+        if all(
+            np.linalg.norm(center - ob.center) >= gap + math.sqrt(np.linalg.eigvalsh(ob.configuration)[-1])
+            for ob in scenario.obstacles
+        ):
+            new = Obstacle(
+                center=center,
+                configuration=radius**2 * np.eye(scenario.n),
+                velocity=np.zeros(scenario.n),
+                gamma=0.0,
+                name="added",
+            )
+            return scenario.replace(obstacles=(*scenario.obstacles, new))
+    raise RuntimeError(f"{scenario.name}: no free place near the path for an added obstacle")
 
 
 def describe(scenario: Scenario) -> dict[str, Any]:

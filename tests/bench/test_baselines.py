@@ -208,7 +208,8 @@ def _simple(dimension: int, **over: Any) -> Scenario:
 
 def _solve_nlp(ipb: Any, scenario: Scenario, q: np.ndarray | None = None, unit: str = "sphere") -> Any:
     N, n, m = scenario.steps, scenario.n, scenario.m
-    problem = ipb.build_constrained(scenario, unit=unit)
+    # The formulation itself: constraints at the samples only, untightened, no target set.
+    problem = ipb.build_constrained(scenario, unit=unit, substeps=1, margin=0.0, enforce_target=False)
     qs = np.linspace(scenario.q0, scenario.require_target().center, N + 1) if q is None else q
     Xs = np.repeat(scenario.X0[None], N + 1, 0)
     x0 = ipb.initial_guess_vector(problem, qs, Xs, np.diff(qs, axis=0) / scenario.h, np.zeros((N, m, n)))
