@@ -18,8 +18,8 @@ whose tightened violation is within half the tolerance satisfies the original on
 Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` (matrix
 version ``Λ ← Π₊(Λ + ρ C)`` for the size bounds, smooth at repeated eigenvalues) and penalty
 increases ``ρ ← φ ρ``; an inner iLQR loop on the Powell–Hestenes–Rockafellar augmented
-Lagrangian with Gauss–Newton Hessians of the constraint terms (plus their convex curvature
-where it is PSD), a Levenberg–Marquardt regularised backward pass and an Armijo line search
+Lagrangian with Gauss–Newton Hessians of the constraint terms (plus the convex curvature of
+the support terms ``‖Xᵀl‖``), a Levenberg–Marquardt regularised backward pass and an Armijo line search
 in the forward pass. The cost and the dynamics are quadratic and linear, so with no active
 constraint one iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method with
 ``γ_b = 0`` and ``zoh``.
@@ -98,7 +98,7 @@ class ConstrainedOptions:
     max_iterations: int = 400
     penalty_initial: float = 10.0
     penalty_scaling: float = 10.0
-    penalty_max: float = 1e9
+    penalty_max: float = 1e6
     inner_tolerance: float = 1e-9
     max_refinements: int = 6
     certify_result: bool = True
@@ -345,6 +345,9 @@ class _Values:
     target_configuration: float
     qc: FloatArray  # (C, n) check-point states
     Xc: FloatArray  # (C, n, n)
+    sigma: FloatArray  # (C, n) singular values of X (ascending), sqrt of the eigenvalues of Q
+    V: FloatArray  # (C, n, n) eigenvectors of Q (left singular vectors of X)
+    oriented: bool  # det X > 0 at every check point (the shape factor never degenerates)
 
     def violations(self, P: _Problem) -> dict[str, float]:
         out = {}
@@ -408,16 +411,17 @@ def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) ->
         c_obs, l = c_obs.reshape(C, nb), l.reshape(C, nb, n)
     else:
         c_obs, l = np.zeros((C, 0)), np.zeros((C, 0, n))
-    size_max = (
-        (Qc - P.r_max**2 * eye) / (2 * P.r_max) + P.margin * eye
-        if "size_max" in P.kinds
-        else np.zeros((C, n, n))
-    )
-    size_min = (
-        (P.r_min**2 * eye - Qc) / (2 * P.r_min) + P.margin * eye
-        if "size_min" in P.kinds
-        else np.zeros((C, n, n))
-    )
+    # Size bounds (4), (5) in the singular values: C = ±(Q^{1/2} − r I) (+ margin), in length units.
+    lam, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
+    sigma = np.sqrt(np.maximum(lam, 0.0))
+    size_max = np.zeros((C, n, n))
+    size_min = np.zeros((C, n, n))
+    if "size_max" in P.kinds:
+        size_max = (V * (sigma - P.r_max + P.margin)[:, None, :]) @ np.swapaxes(V, 1, 2)
+    if "size_min" in P.kinds:
+        size_min = (V * (P.r_min - sigma + P.margin)[:, None, :]) @ np.swapaxes(V, 1, 2)
+    oriented = bool(np.all(np.linalg.det(Xc[1:]) > 0.0)) if C > 1 else True
+    del eye
     u, U = from_vector(w, P.m, P.n)
     c_u = norm_constraint(u, P.mu)[0] + P.margin if "control_u" in P.kinds else np.zeros(P.N)
     c_U = norm_constraint(U, P.nu)[0] + P.margin if "control_U" in P.kinds else np.zeros(P.N)
@@ -438,6 +442,9 @@ def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) ->
         target_configuration=t_Q,
         qc=qc,
         Xc=Xc,
+        sigma=sigma,
+        V=V,
+        oriented=oriented,
     )
 
 
@@ -475,6 +482,22 @@ class _Derivatives:
     lwz: FloatArray  # (N, nw, nz)
 
 
+def _norm_curvature(l: FloatArray, X: FloatArray, weight: FloatArray) -> FloatArray:
+    """``Σ_i weight_i ∇²_X ‖Xᵀ l_i‖ = Σ_i weight_i (I − ŷŷᵀ) ⊗ l_i l_iᵀ / ‖y‖`` (``y = Xᵀ l_i``), PSD.
+
+    The support term ``sqrt(lᵀ X Xᵀ l) = ‖Xᵀ l‖`` is convex in ``X``; its curvature is the part of
+    the constraint Hessians of (4) and (6) that the Gauss–Newton model must keep (shapes:
+    ``l (C, k, n)``, ``X (C, n, n)``, ``weight (C, k)`` → ``(C, n², n²)`` in ``vec`` order).
+    """
+    C, k, n = l.shape
+    y = np.einsum("cab,cka->ckb", X, l)
+    norm = np.maximum(np.linalg.norm(y, axis=2), 1e-12)
+    yh = y / norm[:, :, None]
+    Aj = np.eye(n)[None, None] - yh[:, :, :, None] * yh[:, :, None, :]
+    Bi = l[:, :, :, None] * l[:, :, None, :] * (weight / norm)[:, :, None, None]
+    return np.einsum("ckjl,ckim->cjilm", Aj, Bi).reshape(C, n * n, n * n)
+
+
 def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
     """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once)."""
     n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
@@ -507,7 +530,7 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
     weights: list[FloatArray] = []  # each (C,)
     valid = np.ones(C)
     valid[0] = 0.0  # the initial state is fixed
-    extra_X = None  # (C, n, n): PSD curvature of the size_max term, (I ⊗ M) / r_max
+    curvature = np.zeros((C, n * n, n * n))  # convex curvature of the constraint terms in vec X
     if "obstacle" in P.kinds:
         rho = mult.rho["obstacle"]
         dual = np.maximum(0.0, mult.obstacle + rho * v.obstacle) * valid[:, None]
@@ -517,25 +540,34 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         lX = np.einsum("kbi,kij->kbj", l, Xc)
         g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
         g = to_vector(-l, g_X)  # (C, nb, nz)
+        if np.any(dual > 0):
+            curvature = curvature + _norm_curvature(l, Xc, dual)
         for b in range(nb):
             grads.append(g[:, b])
             duals.append(dual[:, b])
             weights.append(np.where(dual[:, b] > 0, rho, 0.0))
-    for kind, sign, radius in (("size_max", 1.0, P.r_max), ("size_min", -1.0, P.r_min)):
+    for kind, sign in (("size_max", 1.0), ("size_min", -1.0)):
         if kind not in P.kinds:
             continue
+        # C = ±(Q^{1/2} − r I): for a direction p, ∂(pᵀ Q^{1/2} p)/∂X = 2 Y X with Y solving the
+        # Sylvester equation Q^{1/2} Y + Y Q^{1/2} = p pᵀ, i.e. Y = V [(Vᵀp)(Vᵀp)ᵀ / (σ_a + σ_b)] Vᵀ.
         rho = mult.rho[kind]
-        e, V = _psd_part(getattr(mult, kind) + rho * getattr(v, kind))
+        e, Pdir = _psd_part(getattr(mult, kind) + rho * getattr(v, kind))
         e = e * valid[:, None]
-        vX = np.einsum("kai,kab->kib", V, Xc)
-        g_X = sign * np.einsum("kai,kib->kiab", V, vX) / radius  # (C, n, n, n)
+        if not np.any(e > 0):
+            continue
+        VtP = np.einsum("kab,kai->kib", v.V, Pdir)  # row i: Vᵀ p_i
+        denom = np.maximum(v.sigma[:, :, None] + v.sigma[:, None, :], 1e-12)
+        inner = VtP[:, :, :, None] * VtP[:, :, None, :] / denom[:, None]  # (C, n, n, n)
+        Y = np.einsum("kab,kibc,kdc->kiad", v.V, inner, v.V)
+        g_X = sign * 2.0 * np.einsum("kiab,kbc->kiac", Y, Xc)  # (C, n, n, n)
         g = to_vector(np.zeros((C, n, n)), g_X)
+        if sign > 0:
+            curvature = curvature + _norm_curvature(np.swapaxes(Pdir, 1, 2), Xc, e)
         for i in range(n):
             grads.append(g[:, i])
             duals.append(e[:, i])
             weights.append(np.where(e[:, i] > 0, rho, 0.0))
-        if sign > 0 and np.any(e > 0):
-            extra_X = np.einsum("kai,ki,kbi->kab", V, e, V) / radius
     if grads:
         G = np.stack(grads, axis=1)  # (C, nc, nz)
         D = np.stack(duals, axis=1)  # (C, nc)
@@ -548,21 +580,21 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         Gy = np.einsum("kjcz,jzy->kjcy", G[:B0].reshape(N, S, -1, nz), P.T).reshape(N, -1, ny)
         Wy = W[:B0].reshape(N, -1)
         Hy = np.matmul(np.swapaxes(Gy * Wy[:, :, None], 1, 2), Gy)
-        Hs = None
-        if extra_X is not None:
-            Hs = np.zeros((C, nz, nz))
-            for a in range(n):
-                sl = slice(n + a * n, n + (a + 1) * n)
-                Hs[:, sl, sl] = extra_X
-            Hy += np.einsum("jzy,kjzx,jxb->kyb", P.T, Hs[:B0].reshape(N, S, nz, nz), P.T, optimize=True)
-            lzz[N] += Hs[B0]
+        if np.any(curvature):
+            # Through the check-point map: T_Xᵀ H T_X, with T_X the vec-X rows of T.
+            TX = P.T[:, n:nz, :]  # (S, n², ny)
+            Hy += np.einsum(
+                "jzy,kjzx,jxb->kyb", TX, curvature[:B0].reshape(N, S, n * n, n * n), TX, optimize=True
+            )
+            lzz[N, n:, n:] += curvature[B0]
         if P.E:
             Te = P.extra_T
             ge = np.einsum("ez,ezy->ey", g_state[B0 + 1 :], Te)
             Ge = np.einsum("ecz,ezy->ecy", G[B0 + 1 :], Te)
             He = np.matmul(np.swapaxes(Ge * W[B0 + 1 :, :, None], 1, 2), Ge)
-            if Hs is not None:
-                He += np.einsum("ezy,ezx,exb->eyb", Te, Hs[B0 + 1 :], Te, optimize=True)
+            if np.any(curvature):
+                TXe = Te[:, n:nz, :]
+                He += np.einsum("ezy,ezx,exb->eyb", TXe, curvature[B0 + 1 :], TXe, optimize=True)
             np.add.at(gy, P.extra_k, ge)
             np.add.at(Hy, P.extra_k, He)
         lz[:N] += gy[:, :nz]
@@ -918,7 +950,13 @@ def solve_constrained(
         # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
         inner_ok = False
         max_v = max(viol.values(), default=0.0)
-        inner_tol = opts.inner_tolerance if max_v <= 10 * tol else max(opts.inner_tolerance, 1e-6)
+        # Loose inner solves while far from feasible (as ALTRO's intermediate tolerances).
+        if max_v > 1e3 * tol:
+            inner_tol = max(opts.inner_tolerance, 1e-4)
+        elif max_v > 10 * tol:
+            inner_tol = max(opts.inner_tolerance, 1e-6)
+        else:
+            inner_tol = opts.inner_tolerance
         while iterations < opts.max_iterations:
             der = _derivatives(P, z, w, values, mult)
             bw = _backward(P, der, reg)
@@ -938,7 +976,7 @@ def solve_constrained(
                 values_new = _values(P, z_new, w_new, values.obstacle_l)
                 merit_new = _merit(P, values_new, mult)
                 predicted = -(step * bw.dV1 + step * step * bw.dV2)
-                if merit_new <= merit - 1e-4 * predicted:
+                if values_new.oriented and merit_new <= merit - 1e-4 * predicted:
                     accepted = True
                     break
                 step *= 0.5
@@ -1029,11 +1067,11 @@ def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: Float
         )
         out[:, :nb] = c.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
-        lam = np.linalg.eigvalsh(np.einsum("kij,klj->kil", X, X))
+        sigma = np.linalg.svd(X, compute_uv=False)
         if "size_max" in P.kinds:
-            out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
+            out[:, nb] = sigma[:, 0] - P.r_max + P.margin
         if "size_min" in P.kinds:
-            out[:, nb + 1] = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
+            out[:, nb + 1] = P.r_min - sigma[:, -1] + P.margin
     return out
 
 
@@ -1055,9 +1093,9 @@ def _refinement_points(
     if P.nb:
         base[:, : P.nb] = values.obstacle[: P.C]
     if "size_max" in P.kinds:
-        base[:, P.nb] = np.linalg.eigvalsh(values.size_max[: P.C])[:, -1]
+        base[:, P.nb] = values.sigma[: P.C, -1] - P.r_max + P.margin
     if "size_min" in P.kinds:
-        base[:, P.nb + 1] = np.linalg.eigvalsh(values.size_min[: P.C])[:, -1]
+        base[:, P.nb + 1] = P.r_min - values.sigma[: P.C, 0] + P.margin
     per_step = np.concatenate([base[: N * S].reshape(N, S, -1), base[S : N * S + 1 : S][:, None]], axis=1)
     near = np.flatnonzero(np.max(per_step, axis=(1, 2)) > -window)
     if near.size == 0:
