@@ -149,6 +149,7 @@ def test_recording_read_back_by_rosbags_matches_what_was_published(
             (c := counts_in_file(mcap)).get(obstacles_topic) == 2
             and c.get(setpoint_topic) == len(setpoints)
             and c.get(poses_topic, 0) >= len(poses) // 2
+            and c.get(f"{NS}/diagnostics", 0) >= 1
         ),
         timeout=30,
         what="the recorder to write the messages",

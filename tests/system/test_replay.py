@@ -220,11 +220,8 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
     containers = [cv.ellipsoid_from_pose_covariance(m, 2, "map") for _, m in recorded["/container/setpoint"]]
     first_setpoint = recorded["/container/setpoint"][0][0]
     # goal sets published once the agent had a recorded setpoint (before: its initial container)
-    live_goals = [
-        cv.points_from_pose_array(m, 2, "map")
-        for t, m in recorded["/formation/goals"]
-        if t > first_setpoint + AGENT_LAG_NS
-    ]
+    driven = [(t, m) for t, m in recorded["/formation/goals"] if t > first_setpoint + AGENT_LAG_NS]
+    live_goals = [cv.points_from_pose_array(m, 2, "map") for _, m in driven]
     assert len(containers) > 20 and len(live_goals) > 10
     # the layout, from the live agent's final goals and the final setpoint: x_i = q + X l_i
     q_end, X_end = containers[-1]
@@ -237,7 +234,10 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         return k, float(errors[k])
 
     live_sources = [source(g) for g in live_goals]
-    assert max(err for _, err in live_sources) < 1e-9, "the live goals come from the recorded setpoints"
+    goal_times = [(t - first_setpoint) * 1e-9 for t, _ in driven]
+    setpoint_times = [(t - first_setpoint) * 1e-9 for t, _ in recorded["/container/setpoint"]]
+    bad = [(round(goal_times[i], 3), k, err) for i, (k, err) in enumerate(live_sources) if err >= 1e-9]
+    assert not bad, f"live goals no recorded setpoint gives: {bad[:8]}; setpoints at {setpoint_times[:12]}"
 
     # replay the setpoints alone into a fresh agent
     replay_agent = start_node("formation_agent", agent_params, label="agent_replay")
