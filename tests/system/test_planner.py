@@ -405,3 +405,32 @@ def test_a_moving_obstacle_is_replanned_for_at_the_replan_period_not_per_message
     assert status["moving_obstacles"] == "1"  # its velocity is estimated from the sightings
     assert 3 <= replans <= 8  # about one per replan_period (0.5 s), not one per message
     assert "obstacles" in status["plan_reason"]
+
+
+def test_a_target_on_the_topic_starts_a_manoeuvre_and_a_new_one_replans_over_the_horizon(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    scenario_path = write_scenario(tmp_path, target=False)
+    watch.publish("obstacles", obstacle_array())
+    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "horizon": 2.0})
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "idle", 30.0, "an idle planner")
+    first = np.array([2.0, 1.0])
+    watch.publish("target", conv.pose_covariance_from_ellipsoid(first, np.eye(2) * 0.2, "map"))
+    status = watch.wait_for(
+        lambda: (s := planner_status(watch)).get("phase") == "moving" and s, 10.0, "a manoeuvre"
+    )
+    t_final = float(status["t_final"])
+    watch.wait_for(lambda: float(planner_status(watch)["t"]) > t_final - 1.0, 10.0, "half way")
+    second = np.array([-1.0, 2.0])
+    watch.publish("target", conv.pose_covariance_from_ellipsoid(second, np.eye(2) * 0.3, "map"))
+    status = watch.wait_for(
+        lambda: (s := planner_status(watch)).get("t_final") != status["t_final"] and s, 10.0, "the replan"
+    )
+    assert "target" in status["plan_reason"]
+    assert float(status["t_final"]) - float(status["t"]) == pytest.approx(2.0, abs=0.3)  # a new horizon
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 10.0, "the end")
+    assert planner_status(watch)["reached_target"] == "true"
+    last = watch.received["container/setpoint"][-1].msg
+    q, X = conv.ellipsoid_from_pose_covariance(last, 2, "map")
+    np.testing.assert_allclose(q, second, atol=1e-9)  # held on the second target
+    np.testing.assert_allclose(configuration_from_shape(X), np.eye(2) * 0.3, atol=1e-9)
