@@ -6,8 +6,23 @@ worker thread when they change, and publishes ``container/setpoint`` at
 ``publish_rate`` from the feedback law at the current time and state, with
 ``container/plan``, ``container/markers`` and ``diagnostics``.
 
+Topics (relative names)
+    in: ``obstacles`` (MarkerArray, reliable, transient local; keyed by (ns, id),
+    ADD/MODIFY/DELETE/DELETEALL; an array with one bad marker is refused whole),
+    ``target`` (PoseWithCovarianceStamped, reliable, transient local),
+    ``formation/poses`` (PoseArray, best effort; used with ``use_feedback``).
+    out: ``container/setpoint`` (PoseWithCovarianceStamped), ``container/plan``
+    (nav_msgs/Path of the plan in force), ``container/markers`` (MarkerArray:
+    DELETEALL, then ns ``container``, ``target``, ``obstacles``, ``plan`` (tube
+    ellipses), ``plan_center`` (LINE_STRIP)), ``diagnostics`` (one status named
+    ``ellipsoid_planner: planner``; keys in :meth:`PlannerNode.diagnostics_values`).
+
+Parameters: see ``config/planner.yaml`` and :func:`default_values`; the
+scenario file gives the defaults, other parameters override single fields.
+
 Threads: the executor runs the timers and subscriptions; one plain worker thread
-runs the solver, so a replan never holds up the setpoint timer for longer than a
+runs the solver (and, for the paper method, the certificate after the new plan
+is in force), so a replan never holds up the setpoint timer for longer than a
 lock around small state updates. The plan in force is swapped under that lock.
 """
 
