@@ -20,7 +20,8 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from visualization_msgs.msg import MarkerArray
+from nav_msgs.msg import Path as PathMsg
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ellipsoid_ros.core.ellipsoid import configuration_from_shape, signed_distance
 from ellipsoid_ros.core.manoeuvre import in_target_set
@@ -127,6 +128,8 @@ def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the
 ) -> None:
     rock = ([2.0, 2.6], ROCK_Q)
     scenario_path = write_scenario(tmp_path)
+    markers = watch.subscribe("container/markers", MarkerArray)
+    plans = watch.subscribe("container/plan", PathMsg)
     watch.publish("obstacles", obstacle_array(rock))  # latched: the planner gets it when it joins
     start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "start_wait": 10.0})
     watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
@@ -145,6 +148,15 @@ def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the
     assert in_target_set(q_end, X_end, target)
     assert status["reached_target"] == "true"
     assert float(status["terminal_center_error"]) <= target.tolerance_center
+    # What RViz and Foxglove draw: the plan as a path, and the scene as SPHERE markers.
+    assert len(plans[-1].msg.poses) == 301 and plans[-1].msg.header.frame_id == "map"
+    scene = markers[-1].msg.markers
+    assert scene[0].action == Marker.DELETEALL
+    assert {m.ns for m in scene[1:]} == {"container", "target", "obstacles", "plan", "plan_center"}
+    (drawn_rock,) = [m for m in scene if m.ns == "obstacles"]
+    center, Q = conv.ellipsoid_from_marker(drawn_rock, 2, "map")
+    np.testing.assert_allclose(center, rock[0])
+    np.testing.assert_allclose(Q, rock[1], atol=1e-12)
 
 
 def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_replan(
