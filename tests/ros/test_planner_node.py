@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -131,3 +132,30 @@ def test_diagnostics_keys(node: PlannerNode) -> None:
     ):  # fmt: skip
         assert key in values, key
     assert values["phase"] == "planning"  # the scenario has a target; the first plan waits for obstacles
+
+
+def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the planner behaved before core/ilqr.py landed: the last good plan is kept and the reason shown."""
+    import ellipsoid_ros.ros.planner as planner_module
+
+    def missing(*args: Any, **kwargs: Any) -> Any:
+        raise ModuleNotFoundError("No module named 'ellipsoid_ros.core.ilqr'")
+
+    monkeypatch.setattr(planner_module, "solve", missing)
+    context = rclpy.context.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = PlannerNode(
+        context=context,
+        parameter_overrides=[Parameter("scenario", value=str(SCENARIO)), Parameter("start_wait", value=0.0)],
+    )
+    try:
+        deadline = time.monotonic() + 10.0
+        while node.diagnostics_values()["replans_failed"] == 0:
+            assert time.monotonic() < deadline, "no failed replan reported"
+            time.sleep(0.01)  # polling the node's own state; the deadline is the synchronisation
+        values = node.diagnostics_values()
+        assert "not available" in values["last_failure"] and "ilqr" in values["last_failure"]
+        assert values["phase"] == "planning" and values["plan_id"] == -1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -357,11 +357,9 @@ def test_with_feedback_it_plans_from_the_members_poses_and_still_reaches_the_tar
     print(f"at the final time the measured centre was {status['terminal_center_error']} from the target")
 
 
-def test_method_constrained_is_used_when_available_else_refused_in_diagnostics(
+def test_switching_to_the_constrained_method_replans_from_the_current_state(
     tmp_path: Path, start_node: Any, watch: Any
 ) -> None:
-    import importlib.util
-
     scenario_path = write_scenario(tmp_path, time={"t0": 0.0, "t1": 20.0, "steps": 400},
                                    weights={"alpha": 400.0, "beta": 400.0})  # fmt: skip
     watch.publish("obstacles", obstacle_array())
@@ -369,20 +367,14 @@ def test_method_constrained_is_used_when_available_else_refused_in_diagnostics(
     watch.wait_for(lambda: planner_status(watch).get("phase") == "moving", 30.0, "a first plan")
     (result,) = watch.set_parameters("ellipsoid_planner", {"method": "constrained"})
     assert result.successful
-    if importlib.util.find_spec("ellipsoid_ros.core.ilqr") is None:
-        status = watch.wait_for(
-            lambda: (s := planner_status(watch)) and "not available" in s.get("last_failure", "") and s,
-            30.0,
-            "the refusal in diagnostics",
-        )
-        assert status["method"] == "constrained" and status["plan_id"] == "0"  # the paper plan is kept
-        setpoints = watch.received["container/setpoint"]
-        n = len(setpoints)
-        watch.wait_for(lambda: len(setpoints) >= n + 10, 5.0, "setpoints on the kept plan")
-    else:
-        watch.wait_for(
-            lambda: planner_status(watch).get("plan_reason") == "parameters", 60.0, "a constrained replan"
-        )
+    status = watch.wait_for(
+        lambda: (s := planner_status(watch)).get("plan_reason") == "parameters" and s,
+        60.0,
+        "a constrained replan",
+    )
+    assert status["method"] == "constrained" and float(status["t_final"]) == pytest.approx(20.0)
+    watch.wait_for(lambda: planner_status(watch).get("certificate") == "done", 30.0, "its certificate")
+    assert planner_status(watch)["certified"] == "true"
     assert planner.running
 
 
