@@ -46,6 +46,7 @@ import ipopt_baseline as ipb
 import numba_riccati as nbr
 import scenarios as bsc
 
+from ellipsoid_ros.core.dynamics import discretize
 from ellipsoid_ros.core.results import CONSTRAINT_KEYS, Trajectory
 
 #: IPOPT barrier strategies tried for every constrained solve (the first is IPOPT's default).
@@ -63,20 +64,20 @@ def _optional(module: str, name: str) -> Any:
         return None
 
 
-def median_time(function: Callable[[], Any], repeats: int, min_total: float = 0.0) -> tuple[float, Any]:
-    """Median wall time of ``function()`` over ``repeats`` runs (more if they take under ``min_total``)."""
-    times: list[float] = []
-    result = None
-    spent = 0.0
-    while len(times) < repeats or spent < min_total:
-        started = time.perf_counter()
-        result = function()
-        elapsed = time.perf_counter() - started
-        times.append(elapsed)
-        spent += elapsed
-        if len(times) >= 10_000:
-            break
-    return statistics.median(times), result
+def interleaved_times(
+    functions: list[Callable[[], Any]], repeats: int, min_total: float = 0.0
+) -> list[float]:
+    """Median wall time of each function, called round robin for ``repeats`` rounds and ``min_total`` s."""
+    times: list[list[float]] = [[] for _ in functions]
+    started = time.perf_counter()
+    rounds = 0
+    while rounds < repeats or (time.perf_counter() - started < min_total and rounds < 10_000):
+        for function, bucket in zip(functions, times, strict=True):
+            t = time.perf_counter()
+            function()
+            bucket.append(time.perf_counter() - t)
+        rounds += 1
+    return [statistics.median(bucket) for bucket in times]
 
 
 def _trajectory(scenario: Any, q: Any, X: Any, u: Any, U: Any) -> Trajectory:
@@ -129,9 +130,18 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
     if compiled.failed_step >= 0 or worst > 1e-8 * scale or agreement["cost_rel"] > 1e-9:
         raise AssertionError(f"numba sweep disagrees with solve_paper on {scenario.name}: {agreement}")
 
-    t_project, _ = median_time(lambda: solve_paper(scenario, certify_result=False), repeats, 0.5)
-    t_kernel, _ = median_time(lambda: nbr.riccati_sweep(args), repeats, 0.5)
-    t_e2e, _ = median_time(lambda: nbr.riccati_sweep(nbr.prepare_inputs(scenario)), repeats, 0.5)
+    zoh = (args[0], args[1])  # memoised ZOH, as the project memoises dynamics.discretize
+    # Interleaved, so that load changes during the run hit every solver alike.
+    t_project, t_kernel, t_e2e, t_discretize = interleaved_times(
+        [
+            lambda: solve_paper(scenario, certify_result=False),
+            lambda: nbr.riccati_sweep(args),
+            lambda: nbr.riccati_sweep(nbr.prepare_inputs(scenario, zoh=zoh)),
+            lambda: discretize(scenario.A, scenario.B, scenario.h),
+        ],
+        repeats,
+        min_total=1.0,
+    )
 
     problem = ipb.build_paper(scenario)
     # Cold start for the QP: the initial state held, zero controls (a QP does not care much).
@@ -157,6 +167,7 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
         "project_s": t_project,
         "numba_kernel_s": t_kernel,
         "numba_end_to_end_s": t_e2e,
+        "discretize_s": t_discretize,
         "ipopt_s": t_ipopt,
         "ipopt_wall_s": t_ipopt_wall,
         "ipopt_status": ipopt.status,

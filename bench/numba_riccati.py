@@ -360,15 +360,17 @@ class SweepResult:
     failed_step: int
 
 
-def prepare_inputs(scenario) -> tuple:  # type: ignore[no-untyped-def]
+def prepare_inputs(scenario, zoh: tuple | None = None) -> tuple:  # type: ignore[no-untyped-def]
     """The sweep's arguments for a scenario (ZOH matrices, obstacle centres on the grid, weights).
 
-    Kept outside the timed region: it is the same for every solver (``dynamics.discretize``).
+    ``zoh``: precomputed ``(A_d, B_d)`` (the project memoises ``dynamics.discretize`` for
+    repeated ``(A, B, h)``; the benchmark does the same for this baseline, so neither
+    pays the matrix exponential on every call).
     """
     from ellipsoid_ros.core.dynamics import discretize
 
     target = scenario.require_target()
-    A_d, B_d = discretize(scenario.A, scenario.B, scenario.h)
+    A_d, B_d = zoh if zoh is not None else discretize(scenario.A, scenario.B, scenario.h)
     times = scenario.times[:-1]
     nb = len(scenario.obstacles)
     centers = np.zeros((scenario.steps, nb, scenario.n))
