@@ -15,7 +15,11 @@ writes them to ``bench/results/`` and renders ``bench/RESULTS.md``):
     initial guess) and warm (the project's previous solution after a perturbation,
     for both), on the paper scenario, the 3-D scenario and 1, 5, 20 generated
     obstacles. Both answers are judged by ``core.certificate.certify`` and costed by
-    ``core.cost.sampled_cost``.
+    ``core.cost.sampled_cost``. IPOPT gets the project's constraint set (check points
+    per step, margin, target set) but not its adaptive refinement of check points
+    between them, so the certificate, which bounds the violation along the whole
+    continuous path, can find it short by ~1e-6 between check points; the tables say
+    where.
 :func:`bench_scaling`
     Time against the number of steps ``N`` (paper scenario) for both benches.
 
@@ -219,6 +223,24 @@ def cold_start(scenario: Any) -> tuple[Trajectory, str]:
     return paper.trajectory, "paper-method (LQR, γ_b = 0) closed loop"
 
 
+def _same_cold_start(scenario: Any, guess: Trajectory) -> float | None:
+    """Largest difference between ``guess``'s controls and the project's own first iterate, if reachable.
+
+    ``core.ilqr`` starts from the unconstrained optimum (one exact DP step from zero
+    controls), which is the paper method with ``γ_b = 0``; this checks it (private API,
+    so ``None`` if it moved).
+    """
+    try:
+        from ellipsoid_ros.core import ilqr
+        from ellipsoid_ros.core.constraints import from_vector
+
+        w = ilqr._unconstrained_controls(ilqr._problem(scenario, ilqr.ConstrainedOptions()))
+        u, U = from_vector(w, scenario.m, scenario.n)
+        return float(max(np.abs(u - guess.u).max(), np.abs(U - guess.U).max()))
+    except Exception:
+        return None
+
+
 def _ipopt_runs(
     scenario: Any,
     guess: Trajectory,
@@ -306,6 +328,7 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     solve_constrained = _optional("ellipsoid_ros.core.ilqr", "solve_constrained")
     guess, guess_source = cold_start(scenario)
     case: dict[str, Any] = {"name": name, "scenario": bsc.describe(scenario), "initial_guess": guess_source}
+    case["initial_guess_vs_project"] = _same_cold_start(scenario, guess)
     problems: dict[str, Any] = {}
     case["cold"] = {"ipopt": _ipopt_runs(scenario, guess, repeats, problems)}
     previous = None

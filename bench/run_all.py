@@ -346,7 +346,14 @@ def _constrained_section(data: Any) -> list[str]:
             lines.append(_constrained_row(case["name"], f"warm: {entry['perturbation']}", entry))
         if case.get("warm_skipped"):
             lines.append(f"| {case['name']} | warm: obstacle added | not run: {case['warm_skipped']} |")
-    lines += ["", f"Cold initial guess (both solvers): {'; '.join(sorted(guesses))}.", ""]
+    diffs = [c.get("initial_guess_vs_project") for c in data["cases"] if "error" not in c]
+    known = [d for d in diffs if d is not None]
+    same = (
+        f" It equals the project's own first iterate to {max(known):.1e} (largest control difference)."
+        if known
+        else ""
+    )
+    lines += ["", f"Cold initial guess (both solvers): {'; '.join(sorted(guesses))}.{same}", ""]
     return lines
 
 

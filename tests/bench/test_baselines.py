@@ -329,3 +329,29 @@ def test_sd_witness_matches_dense_reference(ipb: Any) -> None:
     for i in range(20):
         assert sd[i] == pytest.approx(_sd_dense_2d(d[i], Q[i], Qb[i]), abs=1e-8)
     np.testing.assert_allclose(np.linalg.norm(l, axis=1), 1.0)
+
+
+def test_check_points_follow_the_held_control(ipb: Any) -> None:
+    # The NLP's intra-step states are A_d(σ) q_k + B_d(σ) u_k; stepping σ = h/2 twice with the same
+    # held control must land on the next sample (the ZOH semigroup), for a non-trivial plant.
+    scenario = _small()
+    times, maps = ipb.check_points(scenario, 2)
+    N, h = scenario.steps, scenario.h
+    np.testing.assert_allclose(times, np.concatenate([scenario.times[1:], scenario.times[:-1] + h / 2]))
+    rng = np.random.default_rng(5)
+    q = rng.standard_normal((N + 1, 2))
+    X = rng.standard_normal((N + 1, 2, 2))
+    u = rng.standard_normal((N, 1))
+    U = rng.standard_normal((N, 1, 2))
+    q_pts, X_pts = ipb._states_at_points(q, X, u, U, maps)
+    (A_half, B_half) = maps[0]
+    q_mid, X_mid = q_pts[N:], X_pts[N:]
+    from ellipsoid_ros.core.dynamics import discretize
+
+    A_d, B_d = discretize(scenario.A, scenario.B, h)
+    np.testing.assert_allclose(q_mid @ A_half.T + u @ B_half.T, q[:-1] @ A_d.T + u @ B_d.T, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("ij,kjl->kil", A_half, X_mid) + np.einsum("ij,kjl->kil", B_half, U),
+        np.einsum("ij,kjl->kil", A_d, X[:-1]) + np.einsum("ij,kjl->kil", B_d, U),
+        atol=1e-12,
+    )
