@@ -159,33 +159,39 @@ def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the
     np.testing.assert_allclose(Q, rock[1], atol=1e-12)
 
 
+@pytest.mark.parametrize("method", ["paper", "constrained"])
 def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_replan(
-    tmp_path: Path, start_node: Any, watch: Any
+    tmp_path: Path, start_node: Any, watch: Any, method: str
 ) -> None:
     rock = ([2.9, 1.9], ROCK_Q)
-    scenario_path = write_scenario(tmp_path)
+    # The constrained method replans in seconds, not milliseconds (it iterates): a slower manoeuvre.
+    slow = {"time": {"t0": 0.0, "t1": 12.0, "steps": 240}} if method == "constrained" else {}
+    scenario_path = write_scenario(tmp_path, **slow)
     # Without the rock the plan runs through it: the replan is what keeps the container clear.
-    free = solve(load_scenario(scenario_path)).trajectory
+    free = solve(load_scenario(scenario_path), method=method).trajectory
     assert min(clearance(q, X, *rock) for q, X in zip(free.q, free.X, strict=True)) < 0.0
 
-    watch.publish("obstacles", obstacle_array())  # an empty set: plan at once
-    start_node(
-        "planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.2, "start_wait": 0.0}
-    )
+    watch.publish("obstacles", obstacle_array())  # an empty set: the manoeuvre starts without obstacles
+    # It starts when this probe listens (start_subscribers 1), so the probe sees it from the start.
+    parameters = {"scenario": str(scenario_path), "replan_period": 0.2, "start_wait": 20.0, "method": method}
+    start_node("planner", PLANNER_YAML, parameters)
     setpoints = watch.received["container/setpoint"]
 
     def moved() -> bool:
         return bool(setpoints) and float(np.linalg.norm(decoded(setpoints[-1:])[0][2])) > 0.3
 
     watch.wait_for(moved, 30.0, "the container under way")
-    first_plan = planner_status(watch).get("plan_id")
+    status = watch.wait_for(lambda: planner_status(watch).get("phase") == "moving" and planner_status(watch),
+                            5.0, "diagnostics of the first plan")  # fmt: skip
+    first_plan = int(status["plan_id"])
     sent_at, sent_stamp = time.monotonic(), time.time()
     watch.publish("obstacles", obstacle_array(rock))
     added_at = len(setpoints)
 
     def replanned() -> dict[str, str] | None:
         s = planner_status(watch)
-        return s if s.get("plan_id") != first_plan and "obstacles" in s.get("plan_reason", "") else None
+        newer = int(s.get("plan_id", "-1")) > first_plan and float(s["plan_started_stamp"]) >= sent_stamp
+        return s if newer and "obstacles" in s.get("plan_reason", "") else None
 
     status = watch.wait_for(replanned, 10.0, "a replan for the rock")
     started = float(status["plan_started_stamp"])
@@ -197,6 +203,7 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
 
     first_new = watch.wait_for(first_of_new_plan, 5.0, "the first setpoint of the new plan")
     latency = {
+        "method": method,
         "message_to_first_new_setpoint_s": first_new.t - sent_at,
         "message_to_first_new_setpoint_by_stamps_s": started - sent_stamp,
         "planner_replan_latency_s": float(status["replan_latency_s"]),
@@ -204,9 +211,9 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
     }
     print("replan latency:", json.dumps(latency))
     (tmp_path / "replan_latency.json").write_text(json.dumps(latency, indent=2))
-    assert all(math.isfinite(v) and v >= 0.0 for v in latency.values())
+    assert all(math.isfinite(v) and v >= 0.0 for k, v in latency.items() if k != "method")
 
-    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 30.0, "the end of the manoeuvre")
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
     after = decoded(setpoints[added_at:])
     clear = [clearance(q, X, *rock) for _, _, q, X in after]
     print(f"after the rock: {len(after)} setpoints, smallest exact clearance {min(clear):.4f}")
