@@ -16,10 +16,11 @@ writes them to ``bench/results/`` and renders ``bench/RESULTS.md``):
     for both), on the paper scenario, the 3-D scenario and 1, 5, 20 generated
     obstacles. Both answers are judged by ``core.certificate.certify`` and costed by
     ``core.cost.sampled_cost``. IPOPT gets the project's constraint set (check points
-    per step, margin, target set) but not its adaptive refinement of check points
-    between them, so the certificate, which bounds the violation along the whole
-    continuous path, can find it short by ~1e-6 between check points; the tables say
-    where.
+    per step, margin, target set) and a refinement of the same kind as the project's
+    (:func:`ipopt_baseline.solve_refined`: a check point added where the path breaks a
+    constraint between check points, then solved again from the last solution; the
+    solve times are summed), because the certificate bounds the violation along the
+    whole continuous path.
 :func:`bench_scaling`
     Time against the number of steps ``N`` (paper scenario) for both benches.
 
@@ -55,6 +56,9 @@ from ellipsoid_ros.core.results import CONSTRAINT_KEYS, Trajectory
 
 #: IPOPT barrier strategies tried for every constrained solve (the first is IPOPT's default).
 IPOPT_STRATEGIES = ("monotone", "adaptive")
+
+#: Check-point refinement rounds for IPOPT (as the project refines its own; 0 switches it off).
+REFINE_ROUNDS = 3
 
 #: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
 SLOW_SOLVE_S = 5.0
@@ -246,6 +250,7 @@ def _ipopt_runs(
     guess: Trajectory,
     repeats: int,
     problems: dict[str, Any] | None = None,
+    refine: bool = True,
 ) -> dict[str, Any]:
     """IPOPT from ``guess`` with each barrier strategy; the best successful one is ``best``."""
     out: dict[str, Any] = {"strategies": {}}
@@ -257,29 +262,38 @@ def _ipopt_runs(
                 # A slow but successful default solve is not retried (bench budget); noted in the table.
                 out["skipped"] = f"{strategy}: not run (default succeeded in {first['ipopt_s']:.0f} s)"
                 continue
+        options = {"ipopt.mu_strategy": strategy}
         problem = problems.get(strategy)
         if problem is None:
-            problem = ipb.build_constrained(scenario, options={"ipopt.mu_strategy": strategy})
+            problem = ipb.build_constrained(scenario, options=options)
             problems[strategy] = problem
         else:
             problem = ipb.with_obstacles_moved(problem, scenario)
-        x0 = ipb.initial_guess_vector(problem, guess.q, guess.X, guess.u, guess.U)
-        runs = [ipb.solve(problem, x0)]
-        if runs[0].ipopt_time_s < SLOW_SOLVE_S:
-            runs += [ipb.solve(problem, x0) for _ in range(repeats - 1)]
-        r = runs[-1]
+
+        def build(extra: tuple[tuple[int, float], ...], options: dict[str, Any] = options) -> Any:
+            return ipb.build_constrained(scenario, extra_points=extra, options=options)
+
+        start = (guess.q, guess.X, guess.u, guess.U)
+        runs = [ipb.solve_refined(build, problem, start, rounds=REFINE_ROUNDS if refine else 0)]
+        if runs[0][0].ipopt_time_s < SLOW_SOLVE_S:
+            runs += [
+                ipb.solve_refined(build, problem, start, rounds=REFINE_ROUNDS if refine else 0)
+                for _ in range(repeats - 1)
+            ]
+        r, info = runs[-1]
         judged = _judge(scenario, _trajectory(scenario, r.q, r.X, r.u, r.U))
         out["strategies"][strategy] = {
             "status": r.status,
             "success": r.success,
             "iterations": r.iterations,
-            "ipopt_s": statistics.median(x.ipopt_time_s for x in runs),
-            "wall_s": statistics.median(x.wall_time_s for x in runs),
+            "ipopt_s": statistics.median(x[0].ipopt_time_s for x in runs),
+            "wall_s": statistics.median(x[0].wall_time_s for x in runs),
             "runs": len(runs),
             "build_s": problem.build_time_s,
             "objective": r.objective,
             "variables": problem.n_variables,
             "constraints": problem.n_constraints,
+            **info,
             **judged,
         }
     ok = {k: v for k, v in out["strategies"].items() if v["success"]}

@@ -68,6 +68,7 @@ either.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -141,7 +142,8 @@ class IpoptProblem:
     epsilon: float = 1e-12
     scenario: Any = None
     point_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    point_maps: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    point_maps: list[PointGroup] = field(default_factory=list)
+    extra_points: tuple[tuple[int, float], ...] = ()
 
     @property
     def n_variables(self) -> int:
@@ -219,36 +221,49 @@ def _obstacles_at(scenario: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.ascontiguousarray(flat_centers), configs, scenario.obstacle_gammas()
 
 
-def check_points(scenario: Any, substeps: int) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+#: One group of intra-step check points: ``(A_d(σ), B_d(σ), steps k)``; the state is ``A q_k + B u_k``.
+PointGroup = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def check_points(
+    scenario: Any, substeps: int, extra: tuple[tuple[int, float], ...] = ()
+) -> tuple[np.ndarray, list[PointGroup]]:
     """The check points of (4)–(6), as in ``core.ilqr`` (``t_k + j h / substeps`` and ``t1``).
 
     Returns the times, ordered as the NLP orders the points — first the samples
     ``t_1 … t_N``, then for ``j = 1 … substeps − 1`` the points ``t_k + j h / substeps``
-    (``k = 0 … N−1``) — and the maps ``(A_d(j h / S), B_d(j h / S))`` of the intra-step
-    points (the state there is ``A_d(σ) q_k + B_d(σ) u_k``, exact under the held control).
-    ``t_0`` is left out: the initial state is fixed.
+    (``k = 0 … N−1``), then the ``extra`` points ``(k, s)`` at ``t_k + s h`` (added by
+    :func:`solve_refined`) — and the groups ``(A_d(σ), B_d(σ), k)`` of the intra-step
+    points (the state there is ``A_d(σ) q_k + B_d(σ) u_k``, exact under the held
+    control). ``t_0`` is left out: the initial state is fixed.
     """
     from ellipsoid_ros.core.dynamics import discretize
 
     t = scenario.times
+    N = scenario.steps
     times = [t[1:]]
-    maps = []
+    groups: list[PointGroup] = []
     for j in range(1, substeps):
         sigma = scenario.h * j / substeps
-        maps.append(discretize(scenario.A, scenario.B, sigma))
+        A_s, B_s = discretize(scenario.A, scenario.B, sigma)
+        groups.append((A_s, B_s, np.arange(N)))
         times.append(t[:-1] + sigma)
-    return np.concatenate(times), maps
+    for k, fraction in extra:
+        A_s, B_s = discretize(scenario.A, scenario.B, scenario.h * fraction)
+        groups.append((A_s, B_s, np.array([k])))
+        times.append(np.array([t[k] + scenario.h * fraction]))
+    return np.concatenate(times), groups
 
 
 def _states_at_points(
-    q: np.ndarray, X: np.ndarray, u: np.ndarray, U: np.ndarray, maps: list[tuple[np.ndarray, np.ndarray]]
+    q: np.ndarray, X: np.ndarray, u: np.ndarray, U: np.ndarray, groups: list[PointGroup]
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(q, X)`` at the check points of :func:`check_points` (numpy, for the initial guess)."""
     qs = [q[1:]]
     Xs = [X[1:]]
-    for A_s, B_s in maps:
-        qs.append(q[:-1] @ A_s.T + u @ B_s.T)
-        Xs.append(np.einsum("ij,kjl->kil", A_s, X[:-1]) + np.einsum("ij,kjl->kil", B_s, U))
+    for A_s, B_s, ks in groups:
+        qs.append(q[ks] @ A_s.T + u[ks] @ B_s.T)
+        Xs.append(np.einsum("ij,kjl->kil", A_s, X[ks]) + np.einsum("ij,kjl->kil", B_s, U[ks]))
     return np.concatenate(qs), np.concatenate(Xs)
 
 
@@ -309,6 +324,7 @@ def build_constrained(
     substeps: int = 8,
     margin: float = 1e-6,
     enforce_target: bool = True,
+    extra_points: tuple[tuple[int, float], ...] = (),
     epsilon: float = 1e-12,
     unit: str = "sphere",
     options: dict[str, Any] | None = None,
@@ -327,7 +343,7 @@ def build_constrained(
     n, m, N = scenario.n, scenario.m, scenario.steps
     nb = len(scenario.obstacles)
     c = scenario.constraints
-    times, maps = check_points(scenario, substeps)
+    times, maps = check_points(scenario, substeps, extra_points)
     n_points = times.size
     x, off, q, X, u, U, L, g_dyn = _common(scenario, with_l=True, l_columns=nb * n_points)
     g: list[Any] = list(g_dyn)
@@ -343,10 +359,17 @@ def build_constrained(
     # States at the check points: samples 1..N, then the intra-step points (linear in the variables).
     q_pts = [q[:, 1:]]
     X_pts = [ca.reshape(X[:, n:], n * n, N)]
-    for A_s, B_s in maps:
-        q_pts.append(ca.mtimes(ca.DM(A_s), q[:, :-1]) + ca.mtimes(ca.DM(B_s), u))
-        Xj = ca.mtimes(ca.DM(A_s), X[:, :-n]) + ca.mtimes(ca.DM(B_s), U)
-        X_pts.append(ca.reshape(Xj, n * n, N))
+    for A_s, B_s, ks in maps:
+        if ks.size == N:
+            qk, uk, Xk_, Uk_ = q[:, :-1], u, X[:, :-n], U
+        else:
+            cols = [int(k) for k in ks]
+            qk, uk = q[:, cols], u[:, cols]
+            Xk_ = ca.horzcat(*[X[:, k * n : (k + 1) * n] for k in cols])
+            Uk_ = ca.horzcat(*[U[:, k * n : (k + 1) * n] for k in cols])
+        q_pts.append(ca.mtimes(ca.DM(A_s), qk) + ca.mtimes(ca.DM(B_s), uk))
+        Xj = ca.mtimes(ca.DM(A_s), Xk_) + ca.mtimes(ca.DM(B_s), Uk_)
+        X_pts.append(ca.reshape(Xj, n * n, ks.size))
     q_all = ca.horzcat(*q_pts)  # (n, P)
     X_all = ca.horzcat(*X_pts)  # (n², P), column p = vec X at point p
     # (3) controls
@@ -429,6 +452,7 @@ def build_constrained(
         scenario=scenario,
         point_times=times,
         point_maps=maps,
+        extra_points=tuple(extra_points),
     )
     problem.parameters = _parameters(problem, scenario)
     problem.build_time_s = time.perf_counter() - started
@@ -631,6 +655,107 @@ def solve(problem: IpoptProblem, x0: np.ndarray) -> IpoptResult:
         wall_time_s=wall,
         x=x,
     )
+
+
+def dense_violations(
+    scenario: Any, result: IpoptResult, *, dense: int = 32, tolerance: float = 1e-6
+) -> list[tuple[int, float]]:
+    """Where the path breaks (4)–(6) between check points: the worst fraction of each bad step.
+
+    The path under the held controls is evaluated at ``dense`` points per step (exact
+    states, exact signed distances from ``core.ellipsoid.signed_distances``); a step
+    whose worst violation exceeds ``tolerance / 2`` yields one ``(k, s)``.
+    """
+    from ellipsoid_ros.core.dynamics import discretize
+    from ellipsoid_ros.core.ellipsoid import signed_distances
+
+    c = scenario.constraints
+    N, h = scenario.steps, scenario.h
+    fractions = np.arange(1, dense) / dense
+    worst = np.zeros((N, fractions.size))
+    for j, s in enumerate(fractions):
+        A_s, B_s = discretize(scenario.A, scenario.B, h * s)
+        q = result.q[:-1] @ A_s.T + result.u @ B_s.T
+        X = np.einsum("ij,kjl->kil", A_s, result.X[:-1]) + np.einsum("ij,kjl->kil", B_s, result.U)
+        sv = np.linalg.svd(X, compute_uv=False)
+        v = np.zeros(N)
+        if math.isfinite(c.r_max):
+            v = np.maximum(v, sv[:, 0] - c.r_max)
+        if c.r_min > 0.0:
+            v = np.maximum(v, c.r_min - sv[:, -1])
+        Q = np.einsum("kij,klj->kil", X, X)
+        t = scenario.times[:-1] + h * s
+        for ob in scenario.obstacles:
+            sd = signed_distances(q, Q, ob.center_at(t, scenario.t0), ob.configuration).values
+            v = np.maximum(v, c.delta - sd)
+        worst[:, j] = v
+    out = []
+    for k in range(N):
+        j = int(np.argmax(worst[k]))
+        if worst[k, j] > 0.5 * tolerance:
+            out.append((k, float(fractions[j])))
+    return out
+
+
+def _certificate_point(scenario: Any, result: IpoptResult) -> list[tuple[int, float]]:
+    """The place of the smallest clearance that ``core.certificate.certify`` reports, if it is short."""
+    try:
+        from ellipsoid_ros.core.certificate import certify
+        from ellipsoid_ros.core.results import Trajectory
+    except ImportError:
+        return []
+    cert = certify(scenario, Trajectory(scenario.times, result.q, result.X, result.u, result.U))
+    if cert.max_violation.get("obstacle", 0.0) <= 0.5 * cert.tolerance or not math.isfinite(
+        cert.min_clearance_time
+    ):
+        return []
+    position = (cert.min_clearance_time - scenario.t0) / scenario.h
+    k = min(math.floor(position), scenario.steps - 1)
+    fraction = position - k
+    return [(k, fraction)] if 1e-9 < fraction < 1 - 1e-9 else []
+
+
+def solve_refined(
+    build: Any, problem: IpoptProblem, guess: tuple[Any, Any, Any, Any], *, rounds: int = 3
+) -> tuple[IpoptResult, dict[str, Any]]:
+    """IPOPT with the project's kind of check-point refinement (MATH §6, "between samples").
+
+    Solve; where the path breaks a constraint between check points
+    (:func:`dense_violations`), add a check point at the worst place of each such
+    step and solve again from the last solution, at most ``rounds`` times. The times
+    returned are the sums over the solves (rebuilding the NLP is not counted, like
+    the first build). ``build(extra_points)`` must return the problem with those points.
+    """
+    q, X, u, U = guess
+    extra: tuple[tuple[int, float], ...] = problem.extra_points
+    total_ipopt = total_wall = 0.0
+    iterations = 0
+    rebuild_s = 0.0
+    added: list[int] = []
+    result = None
+    for round_ in range(rounds + 1):
+        result = solve(problem, initial_guess_vector(problem, q, X, u, U))
+        total_ipopt += result.ipopt_time_s
+        total_wall += result.wall_time_s
+        iterations += result.iterations
+        if not result.success or round_ == rounds:
+            break
+        new = [p for p in dense_violations(problem.scenario, result) if p not in extra]
+        if not new:
+            new = [p for p in _certificate_point(problem.scenario, result) if p not in extra]
+        if not new:
+            break
+        added.append(len(new))
+        extra = (*extra, *new)
+        q, X, u, U = result.q, result.X, result.u, result.U
+        started = time.perf_counter()
+        problem = build(extra)
+        rebuild_s += time.perf_counter() - started
+    assert result is not None
+    combined = dataclasses.replace(
+        result, ipopt_time_s=total_ipopt, wall_time_s=total_wall, iterations=iterations
+    )
+    return combined, {"refinement_rounds": len(added), "points_added": added, "rebuild_s": rebuild_s}
 
 
 def clearance_by_auxiliary_vector(

@@ -297,7 +297,13 @@ def _constrained_row(name: str, kind: str, entry: dict[str, Any]) -> str:
     cost_ok = None if cost_ratio is None else cost_ratio <= 1.0 + COST_RTOL
     viol_ok = None if project.get("certified") is None else bool(project.get("certified"))
     strategies = ", ".join(
-        f"{k}: {_ms(v['ipopt_s'])} ms/{v['iterations']} it{'' if v['success'] else ' (' + v['status'] + ')'}"
+        f"{k}: {_ms(v['ipopt_s'])} ms/{v['iterations']} it"
+        + ("" if v["success"] else f" ({v['status']})")
+        + (
+            f", +{sum(v['points_added'])} points in {v['refinement_rounds']} refinements"
+            if v.get("points_added")
+            else ""
+        )
         for k, v in ipopt["strategies"].items()
     )
     if ipopt.get("skipped"):
@@ -328,7 +334,10 @@ def _constrained_section(data: Any) -> list[str]:
         f"Median of {data['repeats']} runs each (a solve over 5 s runs once). "
         "Project = `core.ilqr.solve_constrained` (wall time of the "
         "call); IPOPT = its own `t_wall_total`, the faster of its `monotone` (default) and `adaptive` "
-        "barrier strategies among those that succeeded (both listed). Costs are `core.cost.sampled_cost`, "
+        "barrier strategies among those that succeeded (both listed), with check-point refinement like the "
+        "project's (a point added where the path breaks a constraint between check points, solved again "
+        "from the last solution; the times of all its solves are summed, rebuilds are not). "
+        "Costs are `core.cost.sampled_cost`, "
         "violations `core.certificate.certify` (largest of the five constraint violations, in length "
         "units, between samples too), for both solvers. Warm: both start from the project's cold "
         "solution of the unperturbed problem.",
