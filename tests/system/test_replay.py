@@ -35,8 +35,8 @@ pytestmark = pytest.mark.system
 SETPOINT_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 BEST_EFFORT = RecordedQos(reliability="best_effort")
 RATE = 2.0
-#: After its first setpoint the agent's next goal tick (20 Hz) uses it: allow a period and some latency.
-AGENT_LAG_NS = 100_000_000
+#: Body coordinates of four members (both agents), x1, y1, x2, y2, ...
+LAYOUT = [0.5, 0.0, 0.0, 0.5, -0.5, 0.0, 0.0, -0.5]
 #: Allowed error of one replayed gap (arrival spacing vs recorded spacing / rate): median and 95th pct.
 GAP_MEDIAN_TOL = 0.004
 GAP_P95_TOL = 0.020
@@ -192,10 +192,11 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         },
     )
     recorder.wait_for_log("recording to", timeout=30)
-    live_agent = start_node("formation_agent", agent_params, label="agent_live")
+    live_agent = start_node("formation_agent", agent_params, {"layout": LAYOUT}, label="agent_live")
     live_agent.wait_for_log("formation_agent ready", timeout=30)
     recorder.wait_for_log(r"recording /formation/goals", timeout=30)
-    planner = start_node("planner", CONFIG / "planner.yaml")
+    # the manoeuvre starts once both the recorder and the agent listen to the setpoints
+    planner = start_node("planner", CONFIG / "planner.yaml", {"start_subscribers": 2})
     recorder.wait_for_log(r"recording /container/setpoint", timeout=30)
     probe.wait_for(lambda: _planner_phase(probe) == "holding", 60, "the planner to reach its hold")
     mcap = folder / "live_0.mcap"
@@ -219,13 +220,8 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         }
     containers = [cv.ellipsoid_from_pose_covariance(m, 2, "map") for _, m in recorded["/container/setpoint"]]
     first_setpoint = recorded["/container/setpoint"][0][0]
-    # goal sets published once the agent had a recorded setpoint (before: its initial container)
-    driven = [(t, m) for t, m in recorded["/formation/goals"] if t > first_setpoint + AGENT_LAG_NS]
-    live_goals = [cv.points_from_pose_array(m, 2, "map") for _, m in driven]
-    assert len(containers) > 20 and len(live_goals) > 10
-    # the layout, from the live agent's final goals and the final setpoint: x_i = q + X l_i
-    q_end, X_end = containers[-1]
-    layout = (live_goals[-1] - q_end) @ np.linalg.inv(X_end.T)
+    # x_i = q + X l_i for every recorded setpoint (MATH §7), with the agents' layout
+    layout = np.reshape(LAYOUT, (-1, 2))
     candidates = np.stack([q[None, :] + layout @ X.T for q, X in containers])
 
     def source(goals: np.ndarray) -> tuple[int, float]:
@@ -233,14 +229,29 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
         k = int(np.argmin(errors))
         return k, float(errors[k])
 
-    live_sources = [source(g) for g in live_goals]
-    goal_times = [(t - first_setpoint) * 1e-9 for t, _ in driven]
-    setpoint_times = [(t - first_setpoint) * 1e-9 for t, _ in recorded["/container/setpoint"]]
-    bad = [(round(goal_times[i], 3), k, err) for i, (k, err) in enumerate(live_sources) if err >= 1e-9]
-    assert not bad, f"live goals no recorded setpoint gives: {bad[:8]}; setpoints at {setpoint_times[:12]}"
+    def following(received: list[tuple[float, np.ndarray]]) -> tuple[float, list[tuple[int, float]]]:
+        """Drop the goal sets an agent sends before its first setpoint (its initial container)."""
+        sources = [source(g) for _, g in received]
+        first = next((i for i, (_, err) in enumerate(sources) if err < 1e-9), None)
+        assert first is not None, "no goal set comes from a recorded setpoint"
+        return received[first][0], sources[first:]
+
+    live = [(t * 1e-9, cv.points_from_pose_array(m, 2, "map")) for t, m in recorded["/formation/goals"]]
+    live_start, live_sources = following(live)
+    assert len(containers) > 20 and len(live_sources) > 10
+    # once it follows (the agent may match the planner a little after the recorder), every goal set
+    # comes from a recorded setpoint
+    bad = [
+        (round(t - live_start, 3), k, err)
+        for (t, _), (k, err) in zip(live[-len(live_sources) :], live_sources, strict=True)
+        if err >= 1e-9
+    ]
+    assert not bad, f"live goals no recorded setpoint gives (t, nearest, error): {bad[:8]}"
+    assert live_start - first_setpoint * 1e-9 < 1.0, "the live agent followed the planner within a second"
+    final = live[-1][1]
 
     # replay the setpoints alone into a fresh agent
-    replay_agent = start_node("formation_agent", agent_params, label="agent_replay")
+    replay_agent = start_node("formation_agent", agent_params, {"layout": LAYOUT}, label="agent_replay")
     replay_agent.wait_for_log("formation_agent ready", timeout=30)
     goals = probe.subscribe("formation/goals", PoseArray, qos=QoSProfile(depth=1000))
     replayed_setpoints = probe.subscribe(
@@ -249,22 +260,28 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
     replay = start_node(
         "replay",
         # the agent and the probe
-        parameters={"recording": str(folder), "topics": ["/container/setpoint"], "wait_for_subscribers": 2},
+        # at half speed the agent's 20 Hz ticks sample the manoeuvre twice as densely as live
+        parameters={
+            "recording": str(folder),
+            "topics": ["/container/setpoint"],
+            "wait_for_subscribers": 2,
+            "rate": 0.5,
+        },
     )
     probe.wait_for(lambda: not replay.running, 60, "the replay to end (the probe spins meanwhile)")
     assert replay.returncode == 0, replay.log_tail()
-    final = live_goals[-1]
     probe.wait_for(
         lambda: goals and np.abs(cv.points_from_pose_array(goals[-1].msg, 2) - final).max() < 1e-12,
         10,
         "the replayed agent to reach the live run's final goals",
     )
     assert len(replayed_setpoints) == len(containers), "the probe heard every replayed setpoint"
-    started = replayed_setpoints[0].t + AGENT_LAG_NS * 1e-9
-    replayed = [cv.points_from_pose_array(r.msg, 2, "map") for r in goals if r.t > started]
-    sources = [source(g) for g in replayed]
+    # goal sets from before the first replayed setpoint are the fresh agent's initial container
+    began = replayed_setpoints[0].t
+    _, sources = following([(r.t, cv.points_from_pose_array(r.msg, 2, "map")) for r in goals if r.t >= began])
     worst = max(err for _, err in sources)
     assert worst < 1e-9, f"a replayed goal set no recorded setpoint gives (error {worst:g})"
+    replayed = sources
     indices = [k for k, _ in sources]
     assert indices == sorted(indices), "goals follow the setpoints in their recorded order"
     assert indices[-1] == len(containers) - 1 or math.isclose(
@@ -274,8 +291,8 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
     distinct_setpoints = len({(tuple(q), tuple(X.ravel())) for q, X in containers})
     print(
         f"live run: {len(containers)} setpoints recorded ({distinct_setpoints} distinct), "
-        f"{len(live_goals)} goal sets from {len(live_distinct)} setpoints; "
+        f"{len(live_sources)} goal sets from {len(live_distinct)} setpoints; "
         f"replay: {len(replayed)} goal sets from {len(set(indices))}"
     )
-    # both agents sample the latest setpoint at 20 Hz, so they see about as many distinct ones
+    # both agents sample the latest setpoint at 20 Hz; at half speed the replayed one sees more
     assert len(set(indices)) >= max(3, len(live_distinct) // 2), "the replay drove the whole manoeuvre"
