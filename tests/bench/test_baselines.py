@@ -344,7 +344,7 @@ def test_check_points_follow_the_held_control(ipb: Any) -> None:
     u = rng.standard_normal((N, 1))
     U = rng.standard_normal((N, 1, 2))
     q_pts, X_pts = ipb._states_at_points(q, X, u, U, maps)
-    (A_half, B_half) = maps[0]
+    A_half, B_half, _ = maps[0]
     q_mid, X_mid = q_pts[N:], X_pts[N:]
     from ellipsoid_ros.core.dynamics import discretize
 
