@@ -15,14 +15,20 @@ Problem: minimise ``J_h`` of MATH §5b with ``γ_b = 0`` over the zero-order-hol
 Every inequality is tightened by ``margin`` (default: the tolerance), so that a solution
 whose tightened violation is within half the tolerance satisfies the original ones.
 
-Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` (matrix
-version ``Λ ← Π₊(Λ + ρ C)`` for the size bounds, smooth at repeated eigenvalues) and penalty
-increases ``ρ ← φ ρ``; an inner iLQR loop on the Powell–Hestenes–Rockafellar augmented
-Lagrangian with Gauss–Newton Hessians of the constraint terms (plus the convex curvature of
-the support terms ``‖Xᵀl‖``), a Levenberg–Marquardt regularised backward pass and an Armijo line search
-in the forward pass. The cost and the dynamics are quadratic and linear, so with no active
-constraint one iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method with
-``γ_b = 0`` and ``zoh``.
+Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` and penalty
+increases ``ρ ← φ ρ`` where a violation did not fall enough; an inner iLQR loop on ALTRO's
+augmented Lagrangian ``J + Σ (λ c + ρ c² / 2)`` over the constraints that are violated or
+carry a positive multiplier, with Gauss–Newton Hessians of the constraint terms plus the
+convex curvature of the support terms ``‖Xᵀ l‖`` and of ``λmax(X Xᵀ)``, a
+Levenberg–Marquardt regularised backward pass and an Armijo line search in the forward pass
+(which also keeps ``det X > 0``). After convergence, points where a state constraint peaks
+between the check points are located on a finer grid (parabolic interpolation) and added,
+and the solve continues. The cost and the dynamics are quadratic and linear, so with no
+active constraint one iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method
+with ``γ_b = 0`` and ``zoh``.
+
+Size bounds act on the extreme eigenvalues of ``Q`` (``∂λ/∂X = 2 v vᵀ X``), the clearance
+on the exact signed distance of MATH §3 (:func:`.constraints.obstacle_constraint`).
 
 The result's policy is the affine feedback ``w = w_k + K_k (z − z̄(t))`` around the nominal,
 the gains of the last backward pass (the local quadratic model of the value function).
@@ -37,6 +43,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.linalg import cho_factor, cho_solve
 
 from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
@@ -46,6 +53,8 @@ from .errors import ScenarioError
 from .results import CONSTRAINT_KEYS, Certificate, Policy, SolveResult, Trajectory
 from .scenario import Scenario
 from .validation import FloatArray
+
+BoolArray = NDArray[np.bool_]
 
 __all__ = ["KINDS", "ConstrainedOptions", "FeedbackPolicy", "solve_constrained"]
 
@@ -86,6 +95,12 @@ class ConstrainedOptions:
         Relative expected decrease of the augmented Lagrangian below which an inner loop stops.
     max_refinements : int
         Rounds of added check points where (4)–(6) peak between the regular ones.
+    warm_multipliers : bool
+        Take the multipliers, penalties and added check points over from a warm start (else
+        only its policy, for the initial controls).
+    warm_penalty_max : float
+        Cap on the penalties taken over from a warm start (new or moved obstacles start better
+        conditioned; the multipliers carry the information).
     certify_result : bool
         Run :func:`.certificate.certify` on the result.
     """
@@ -101,6 +116,8 @@ class ConstrainedOptions:
     penalty_max: float = 1e6
     inner_tolerance: float = 1e-9
     max_refinements: int = 6
+    warm_penalty_max: float = 100.0
+    warm_multipliers: bool = True
     certify_result: bool = True
 
 
@@ -305,8 +322,8 @@ class _Multipliers:
     """Multipliers of every constraint and the penalties, per kind."""
 
     obstacle: FloatArray  # (C, nb)
-    size_max: FloatArray  # (C, n, n) symmetric PSD
-    size_min: FloatArray  # (C, n, n)
+    size_max: FloatArray  # (C,)
+    size_min: FloatArray  # (C,)
     control_u: FloatArray  # (N,)
     control_U: FloatArray  # (N,)
     target_center: FloatArray  # ()
@@ -317,8 +334,8 @@ class _Multipliers:
     def zeros(cls, P: _Problem, rho: float) -> _Multipliers:
         return cls(
             obstacle=np.zeros((P.points, P.nb)),
-            size_max=np.zeros((P.points, P.n, P.n)),
-            size_min=np.zeros((P.points, P.n, P.n)),
+            size_max=np.zeros(P.points),
+            size_min=np.zeros(P.points),
             control_u=np.zeros(P.N),
             control_U=np.zeros(P.N),
             target_center=np.zeros(()),
@@ -337,8 +354,8 @@ class _Values:
     cost: float
     obstacle: FloatArray  # (C, nb)
     obstacle_l: FloatArray  # (C, nb, n) maximising directions
-    size_max: FloatArray  # (C, n, n) matrix constraint C_max (≤ 0 in the PSD order)
-    size_min: FloatArray  # (C, n, n)
+    size_max: FloatArray  # (C,) (λmax(Q) − r_max²) / (2 r_max) + margin
+    size_min: FloatArray  # (C,) (r_min² − λmin(Q)) / (2 r_min) + margin
     control_u: FloatArray  # (N,)
     control_U: FloatArray  # (N,)
     target_center: float
@@ -352,11 +369,9 @@ class _Values:
     def violations(self, P: _Problem) -> dict[str, float]:
         out = {}
         for kind in P.kinds:
-            if kind in ("size_max", "size_min"):
+            if kind in ("size_max", "size_min", "obstacle"):
                 value = getattr(self, kind)[1:]
-                out[kind] = max(0.0, float(np.max(np.linalg.eigvalsh(value)))) if value.size else 0.0
-            elif kind == "obstacle":
-                out[kind] = max(0.0, float(np.max(self.obstacle[1:], initial=-np.inf)))
+                out[kind] = max(0.0, float(np.max(value, initial=-np.inf)))
             else:
                 out[kind] = max(0.0, float(np.max(getattr(self, kind))))
         return out
@@ -411,15 +426,16 @@ def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) ->
         c_obs, l = c_obs.reshape(C, nb), l.reshape(C, nb, n)
     else:
         c_obs, l = np.zeros((C, 0)), np.zeros((C, 0, n))
-    # Size bounds (4), (5) in the singular values: C = ±(Q^{1/2} − r I) (+ margin), in length units.
+    # Size bounds (4), (5) on the extreme eigenvalues of Q: ±(λ(Q) − r²) / (2r) (+ margin), ≈ ±(σ − r)
+    # near the bound, with ∂λ/∂X = 2 v vᵀ X for the unit eigenvector v.
     lam, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
     sigma = np.sqrt(np.maximum(lam, 0.0))
-    size_max = np.zeros((C, n, n))
-    size_min = np.zeros((C, n, n))
+    size_max = np.zeros(C)
+    size_min = np.zeros(C)
     if "size_max" in P.kinds:
-        size_max = (V * (sigma - P.r_max + P.margin)[:, None, :]) @ np.swapaxes(V, 1, 2)
+        size_max = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
     if "size_min" in P.kinds:
-        size_min = (V * (P.r_min - sigma + P.margin)[:, None, :]) @ np.swapaxes(V, 1, 2)
+        size_min = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
     oriented = bool(np.all(np.linalg.det(Xc[1:]) > 0.0)) if C > 1 else True
     del eye
     u, U = from_vector(w, P.m, P.n)
@@ -448,28 +464,33 @@ def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) ->
     )
 
 
-def _psd_part(M: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Eigenvalues clipped at 0 and eigenvectors of a stack of symmetric matrices (``Π₊``)."""
-    e, V = np.linalg.eigh(0.5 * (M + np.swapaxes(M, -1, -2)))
-    return np.maximum(e, 0.0), V
+def _scalar_terms(lam: FloatArray, c: FloatArray, rho: float) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """ALTRO's augmented-Lagrangian term ``λc + ρc²/2`` where ``c ≥ 0`` or ``λ > 0`` (else 0).
+
+    Returns the terms, their derivatives ``λ + ρc`` (0 where inactive) and the activity mask.
+    A constraint with a positive multiplier stays in the quadratic model even while slightly
+    inside, so the Newton step does not run through it between multiplier updates (with the
+    PHR form, ``max(0, λ + ρc)²``, a large ``ρ`` shrinks the region where the model is valid).
+    """
+    lam = np.asarray(lam, dtype=np.float64)
+    c = np.asarray(c, dtype=np.float64)
+    active: BoolArray = (lam > 0.0) | (c > 0.0)
+    value: FloatArray = np.where(active, lam * c + 0.5 * rho * c * c, 0.0)
+    dual: FloatArray = np.where(active, lam + rho * c, 0.0)
+    return value, dual, active
 
 
 def _merit(P: _Problem, v: _Values, mult: _Multipliers) -> float:
-    """The PHR augmented Lagrangian ``J + Σ (‖max(0, λ + ρc)‖² − ‖λ‖²) / (2ρ)``."""
+    """The augmented Lagrangian ``J + Σ`` of :func:`_scalar_terms` over all constraints."""
     total = v.cost
     for kind in P.kinds:
         rho = mult.rho[kind]
         lam = getattr(mult, kind)
         c = getattr(v, kind)
-        if kind in ("size_max", "size_min"):
-            e, _ = _psd_part(lam[1:] + rho * c[1:])
-            total += (float(np.sum(e * e)) - float(np.sum(lam[1:] ** 2))) / (2 * rho)
-        elif kind == "obstacle":
-            s = np.maximum(0.0, lam[1:] + rho * c[1:])
-            total += (float(np.sum(s * s)) - float(np.sum(lam[1:] ** 2))) / (2 * rho)
+        if kind in ("size_max", "size_min", "obstacle"):
+            total += float(np.sum(_scalar_terms(lam[1:], c[1:], rho)[0]))
         else:
-            s = np.maximum(0.0, lam + rho * np.asarray(c))
-            total += (float(np.sum(s * s)) - float(np.sum(lam**2))) / (2 * rho)
+            total += float(np.sum(_scalar_terms(lam, c, rho)[0]))
     return total
 
 
@@ -489,13 +510,13 @@ def _norm_curvature(l: FloatArray, X: FloatArray, weight: FloatArray) -> FloatAr
     the constraint Hessians of (4) and (6) that the Gauss–Newton model must keep (shapes:
     ``l (C, k, n)``, ``X (C, n, n)``, ``weight (C, k)`` → ``(C, n², n²)`` in ``vec`` order).
     """
-    C, k, n = l.shape
+    C, _, n = l.shape
     y = np.einsum("cab,cka->ckb", X, l)
     norm = np.maximum(np.linalg.norm(y, axis=2), 1e-12)
     yh = y / norm[:, :, None]
     Aj = np.eye(n)[None, None] - yh[:, :, :, None] * yh[:, :, None, :]
     Bi = l[:, :, :, None] * l[:, :, None, :] * (weight / norm)[:, :, None, None]
-    return np.einsum("ckjl,ckim->cjilm", Aj, Bi).reshape(C, n * n, n * n)
+    return np.asarray(np.einsum("ckjl,ckim->cjilm", Aj, Bi).reshape(C, n * n, n * n), dtype=np.float64)
 
 
 def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
@@ -533,7 +554,9 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
     curvature = np.zeros((C, n * n, n * n))  # convex curvature of the constraint terms in vec X
     if "obstacle" in P.kinds:
         rho = mult.rho["obstacle"]
-        dual = np.maximum(0.0, mult.obstacle + rho * v.obstacle) * valid[:, None]
+        _, dual, active = _scalar_terms(mult.obstacle, v.obstacle, rho)
+        dual = dual * valid[:, None]
+        active = active & (valid[:, None] > 0)
         l = v.obstacle_l
         Q = np.einsum("kij,klj->kil", Xc, Xc)
         root = np.sqrt(np.einsum("kbi,kij,kbj->kb", l, Q, l))
@@ -541,33 +564,31 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
         g = to_vector(-l, g_X)  # (C, nb, nz)
         if np.any(dual > 0):
-            curvature = curvature + _norm_curvature(l, Xc, dual)
+            curvature = curvature + _norm_curvature(l, Xc, np.maximum(dual, 0.0))
         for b in range(nb):
             grads.append(g[:, b])
             duals.append(dual[:, b])
-            weights.append(np.where(dual[:, b] > 0, rho, 0.0))
-    for kind, sign in (("size_max", 1.0), ("size_min", -1.0)):
+            weights.append(np.where(active[:, b], rho, 0.0))
+    for kind, sign, radius, col in (("size_max", 1.0, P.r_max, -1), ("size_min", -1.0, P.r_min, 0)):
         if kind not in P.kinds:
             continue
-        # C = ±(Q^{1/2} − r I): for a direction p, ∂(pᵀ Q^{1/2} p)/∂X = 2 Y X with Y solving the
-        # Sylvester equation Q^{1/2} Y + Y Q^{1/2} = p pᵀ, i.e. Y = V [(Vᵀp)(Vᵀp)ᵀ / (σ_a + σ_b)] Vᵀ.
+        # ∂(vᵀ Q v)/∂X = 2 v vᵀ X; the term of (4) has the PSD curvature (I ⊗ v vᵀ) λ̃ / r, kept;
+        # that of (5) is NSD, dropped (Gauss–Newton).
         rho = mult.rho[kind]
-        e, Pdir = _psd_part(getattr(mult, kind) + rho * getattr(v, kind))
-        e = e * valid[:, None]
-        if not np.any(e > 0):
+        _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
+        dual = dual * valid
+        active = active & (valid > 0)
+        if not np.any(active):
             continue
-        VtP = np.einsum("kab,kai->kib", v.V, Pdir)  # row i: Vᵀ p_i
-        denom = np.maximum(v.sigma[:, :, None] + v.sigma[:, None, :], 1e-12)
-        inner = VtP[:, :, :, None] * VtP[:, :, None, :] / denom[:, None]  # (C, n, n, n)
-        Y = np.einsum("kab,kibc,kdc->kiad", v.V, inner, v.V)
-        g_X = sign * 2.0 * np.einsum("kiab,kbc->kiac", Y, Xc)  # (C, n, n, n)
-        g = to_vector(np.zeros((C, n, n)), g_X)
+        vec = v.V[:, :, col]
+        g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, Xc)[:, None, :] / radius
+        grads.append(to_vector(np.zeros((C, n)), g_X))
+        duals.append(dual)
+        weights.append(np.where(active, rho, 0.0))
         if sign > 0:
-            curvature = curvature + _norm_curvature(np.swapaxes(Pdir, 1, 2), Xc, e)
-        for i in range(n):
-            grads.append(g[:, i])
-            duals.append(e[:, i])
-            weights.append(np.where(e[:, i] > 0, rho, 0.0))
+            M = vec[:, :, None] * vec[:, None, :] * (np.maximum(dual, 0.0) / radius)[:, None, None]
+            for a in range(n):
+                curvature[:, a * n : (a + 1) * n, a * n : (a + 1) * n] += M
     if grads:
         G = np.stack(grads, axis=1)  # (C, nc, nz)
         D = np.stack(duals, axis=1)  # (C, nc)
@@ -611,27 +632,28 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         if kind not in P.kinds:
             continue
         rho = mult.rho[kind]
-        dual = np.maximum(0.0, getattr(mult, kind) + rho * getattr(v, kind))
+        _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
         g = w[:, sl] / bound
         lw[:, sl] += dual[:, None] * g
-        lww[:, sl, sl] += rho * (dual > 0)[:, None, None] * np.einsum("ki,kj->kij", g, g)
-        lww[:, sl, sl] += (dual / bound)[:, None, None] * np.eye(sl.stop - sl.start)
+        lww[:, sl, sl] += rho * active[:, None, None] * np.einsum("ki,kj->kij", g, g)
+        lww[:, sl, sl] += (np.maximum(dual, 0.0) / bound)[:, None, None] * np.eye(sl.stop - sl.start)
     # Target set.
     if "target_center" in P.kinds:
         rho = mult.rho["target_center"]
-        dual_t = max(0.0, float(mult.target_center) + rho * float(v.target_center))
+        _, dual_a, act_a = _scalar_terms(mult.target_center, np.asarray(v.target_center), rho)
+        dual_t = float(dual_a)
         g = np.zeros(nz)
         g[:n] = (q[-1] - P.q_T) / P.eps_q
         lz[N] += dual_t * g
-        lzz[N] += rho * (dual_t > 0) * np.outer(g, g)
-        lzz[N, idx_z[:n], idx_z[:n]] += dual_t / P.eps_q
+        lzz[N] += rho * float(act_a) * np.outer(g, g)
+        lzz[N, idx_z[:n], idx_z[:n]] += max(dual_t, 0.0) / P.eps_q
     if "target_configuration" in P.kinds:
         rho = mult.rho["target_configuration"]
-        dual_t = max(0.0, float(mult.target_configuration) + rho * float(v.target_configuration))
+        _, dual_a, act_a = _scalar_terms(mult.target_configuration, np.asarray(v.target_configuration), rho)
         Q_N = X[-1] @ X[-1].T
         g = to_vector(np.zeros(n), 2 * (Q_N - P.Q_T) @ X[-1] / P.eps_Q)
-        lz[N] += dual_t * g
-        lzz[N] += rho * (dual_t > 0) * np.outer(g, g)
+        lz[N] += float(dual_a) * g
+        lzz[N] += rho * float(act_a) * np.outer(g, g)
     return _Derivatives(lz=lz, lw=lw, lzz=lzz, lww=lww, lwz=lwz)
 
 
@@ -833,6 +855,14 @@ def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOp
         return None
     mult = _Multipliers.zeros(P, options.penalty_initial)
     old_t = np.asarray(data["check_times"])
+    # The previous refinement's points (where constraints peaked between the regular ones) carry over.
+    extra_t = old_t[int(data.get("base_points", old_t.size)) :]
+    position = (extra_t - P.t[0]) / P.h
+    steps = np.floor(position).astype(int)
+    fractions = position - steps
+    inside = (steps >= 0) & (steps < P.N) & (fractions > 1e-9) & (fractions < 1.0 - 1e-9)
+    if np.any(inside):
+        _add_points(P, mult, steps[inside], fractions[inside])
     old_step_t = np.asarray(data["step_times"])
     spacing_old = float(data["check_spacing"])
     spacing_new = P.h / P.S
@@ -857,7 +887,7 @@ def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOp
     old_rho = data.get("penalties", {})
     for kind in P.kinds:
         if kind in old_rho:
-            mult.rho[kind] = float(min(max(old_rho[kind], options.penalty_initial), 1e4))
+            mult.rho[kind] = float(min(max(old_rho[kind], options.penalty_initial), options.warm_penalty_max))
     return mult
 
 
@@ -922,7 +952,7 @@ def solve_constrained(
     mult: _Multipliers | None = None
     if warm_start is not None:
         w = _warm_controls(P, warm_start)
-        mult = _warm_multipliers(P, warm_start, opts)
+        mult = _warm_multipliers(P, warm_start, opts) if opts.warm_multipliers else None
     elif initial_controls is not None:
         u0 = np.asarray(initial_controls[0], dtype=np.float64).reshape(P.N, P.m)
         U0 = np.asarray(initial_controls[1], dtype=np.float64).reshape(P.N, P.m, P.n)
@@ -1020,7 +1050,7 @@ def solve_constrained(
                 mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
         previous_viol = viol
         if all(mult.rho[k] >= opts.penalty_max for k in P.kinds if viol[k] > 0.5 * tol) and max_v > 0.5 * tol:
-            stalled = len(history) >= 3 and history[-1]["violation"] >= 0.9 * history[-3]["violation"]
+            stalled = len(history) >= 8 and history[-1]["violation"] >= 0.1 * history[-8]["violation"]
             if stalled:
                 break
         merit = _merit(P, values, mult)
@@ -1067,11 +1097,11 @@ def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: Float
         )
         out[:, :nb] = c.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
-        sigma = np.linalg.svd(X, compute_uv=False)
+        lam = np.linalg.eigvalsh(np.einsum("kij,klj->kil", X, X))
         if "size_max" in P.kinds:
-            out[:, nb] = sigma[:, 0] - P.r_max + P.margin
+            out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
         if "size_min" in P.kinds:
-            out[:, nb + 1] = P.r_min - sigma[:, -1] + P.margin
+            out[:, nb + 1] = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
     return out
 
 
@@ -1093,9 +1123,9 @@ def _refinement_points(
     if P.nb:
         base[:, : P.nb] = values.obstacle[: P.C]
     if "size_max" in P.kinds:
-        base[:, P.nb] = values.sigma[: P.C, -1] - P.r_max + P.margin
+        base[:, P.nb] = values.size_max[: P.C]
     if "size_min" in P.kinds:
-        base[:, P.nb + 1] = P.r_min - values.sigma[: P.C, 0] + P.margin
+        base[:, P.nb + 1] = values.size_min[: P.C]
     per_step = np.concatenate([base[: N * S].reshape(N, S, -1), base[S : N * S + 1 : S][:, None]], axis=1)
     near = np.flatnonzero(np.max(per_step, axis=(1, 2)) > -window)
     if near.size == 0:
@@ -1151,8 +1181,8 @@ def _add_points(P: _Problem, mult: _Multipliers, steps: np.ndarray, fractions: F
     P.q_b = np.concatenate([P.q_b, q_b])
     E = steps.size
     mult.obstacle = np.concatenate([mult.obstacle, np.zeros((E, P.nb))])
-    mult.size_max = np.concatenate([mult.size_max, np.zeros((E, P.n, P.n))])
-    mult.size_min = np.concatenate([mult.size_min, np.zeros((E, P.n, P.n))])
+    mult.size_max = np.concatenate([mult.size_max, np.zeros(E)])
+    mult.size_min = np.concatenate([mult.size_min, np.zeros(E)])
 
 
 def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
@@ -1160,15 +1190,10 @@ def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
         rho = mult.rho[kind]
         lam = getattr(mult, kind)
         c = getattr(v, kind)
-        if kind in ("size_max", "size_min"):
-            e, V = _psd_part(lam + rho * c)
-            new = np.einsum("kai,ki,kbi->kab", V, e, V)
-            new[0] = 0.0
-            setattr(mult, kind, new)
-        elif kind == "obstacle":
+        if kind in ("size_max", "size_min", "obstacle"):
             new = np.maximum(0.0, lam + rho * c)
             new[0] = 0.0
-            mult.obstacle = new
+            setattr(mult, kind, new)
         else:
             setattr(mult, kind, np.maximum(0.0, lam + rho * np.asarray(c)))
 
@@ -1216,6 +1241,7 @@ def _result(
     multipliers: dict[str, Any] = {
         "check_times": P.check_t.copy(),
         "check_spacing": P.h / P.S,
+        "base_points": P.C,
         "step_times": P.t[:-1].copy(),
         "step": P.h,
         "obstacle_names": tuple(ob.name for ob in sc.obstacles),
