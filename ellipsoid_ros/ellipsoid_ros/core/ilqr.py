@@ -355,7 +355,7 @@ class _Values:
     obstacle: FloatArray  # (C, nb)
     obstacle_l: FloatArray  # (C, nb, n) maximising directions
     size_max: FloatArray  # (C,) (λmax(Q) − r_max²) / (2 r_max) + margin
-    size_min: FloatArray  # (C,) (r_min² − λmin(Q)) / (2 r_min) + margin
+    size_min: FloatArray  # (C,) r_min − σmin(X) + margin
     control_u: FloatArray  # (N,)
     control_U: FloatArray  # (N,)
     target_center: float
@@ -435,7 +435,8 @@ def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) ->
     if "size_max" in P.kinds:
         size_max = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
     if "size_min" in P.kinds:
-        size_min = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
+        # In σ itself: the gradient −v vᵀ X / σmin keeps unit size however thin the container gets.
+        size_min = P.r_min - sigma[:, 0] + P.margin
     oriented = bool(np.all(np.linalg.det(Xc[1:]) > 0.0)) if C > 1 else True
     del eye
     u, U = from_vector(w, P.m, P.n)
@@ -572,8 +573,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
     for kind, sign, radius, col in (("size_max", 1.0, P.r_max, -1), ("size_min", -1.0, P.r_min, 0)):
         if kind not in P.kinds:
             continue
-        # ∂(vᵀ Q v)/∂X = 2 v vᵀ X; the term of (4) has the PSD curvature (I ⊗ v vᵀ) λ̃ / r, kept;
-        # that of (5) is NSD, dropped (Gauss–Newton).
+        # (4): ∂λmax/∂X = 2 v vᵀ X, and the term has the PSD curvature (I ⊗ v vᵀ) λ̃ / r, kept.
+        # (5): ∂σmin/∂X = v vᵀ X / σmin; its curvature is not kept (Gauss–Newton).
         rho = mult.rho[kind]
         _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
         dual = dual * valid
@@ -581,7 +582,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         if not np.any(active):
             continue
         vec = v.V[:, :, col]
-        g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, Xc)[:, None, :] / radius
+        scale = radius if sign > 0 else np.maximum(v.sigma[:, 0], 1e-12)[:, None, None]
+        g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, Xc)[:, None, :] / scale
         grads.append(to_vector(np.zeros((C, n)), g_X))
         duals.append(dual)
         weights.append(np.where(active, rho, 0.0))
@@ -936,7 +938,6 @@ def solve_constrained(
     ScenarioError
         For a scenario without a target or an unknown option.
     """
-    start = time.perf_counter()
     valid = {f for f in ConstrainedOptions.__dataclass_fields__}
     unknown = sorted(set(options) - valid)
     if unknown:
@@ -946,6 +947,49 @@ def solve_constrained(
     opts = ConstrainedOptions(**options)
     if opts.substeps < 1:
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
+    scenario.require_target()
+    result = _solve(scenario, opts, warm_start, initial_controls)
+    if result.converged or not opts.enforce_target:
+        return result
+    # Not met with the target set as a constraint: the target may be unreachable under (3)–(6).
+    # Solve again with the target only in the cost; if that meets (3)–(6), return that safe plan
+    # and say that the target set is what could not be met.
+    safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None)
+    if not safe.converged:
+        return dataclasses.replace(
+            result,
+            iterations=result.iterations + safe.iterations,
+            solve_time_s=result.solve_time_s + safe.solve_time_s,
+        )
+    worst = max(result.details["max_violation_solver"].items(), key=lambda kv: kv[1], default=("", 0.0))
+    details = dict(safe.details)
+    details["target_enforced"] = False
+    details["first_attempt"] = {
+        "iterations": result.iterations,
+        "max_violation_solver": result.details["max_violation_solver"],
+        "message": result.message,
+    }
+    message = (
+        f"target set not reachable under (3)-(6) (with it as a constraint, {worst[0]} stayed at "
+        f"{worst[1]:.3g}); plan without it: {safe.message}"
+    )
+    return dataclasses.replace(
+        safe,
+        iterations=result.iterations + safe.iterations,
+        solve_time_s=result.solve_time_s + safe.solve_time_s,
+        message=message,
+        details=details,
+    )
+
+
+def _solve(
+    scenario: Scenario,
+    opts: ConstrainedOptions,
+    warm_start: SolveResult | None,
+    initial_controls: tuple[FloatArray, FloatArray] | None,
+) -> SolveResult:
+    """One AL-iLQR solve with fixed options (see :func:`solve_constrained`)."""
+    start = time.perf_counter()
     P = _problem(scenario, opts)
     tol = opts.tolerance
 
@@ -1101,7 +1145,7 @@ def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: Float
         if "size_max" in P.kinds:
             out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
         if "size_min" in P.kinds:
-            out[:, nb + 1] = (P.r_min**2 - lam[:, 0]) / (2 * P.r_min) + P.margin
+            out[:, nb + 1] = P.r_min - np.sqrt(np.maximum(lam[:, 0], 0.0)) + P.margin
     return out
 
 
@@ -1276,6 +1320,7 @@ def _result(
         "warm_started": warm_start is not None,
         "substeps": P.S,
         "margin": P.margin,
+        "target_enforced": P.enforce_target,
         "extra_check_points": P.E,
         "history": history,
     }

@@ -1,0 +1,175 @@
+"""The constraint functions of the constrained method: values against independent methods, gradients
+against finite differences in the state ``(q, X)`` (through ``Q = X Xᵀ``), and the ``vec`` convention."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ellipsoid_ros.core.constraints import (
+    eigen_constraints,
+    from_vector,
+    norm_constraint,
+    obstacle_constraint,
+    signed_distance_batch,
+    to_vector,
+)
+from ellipsoid_ros.core.ellipsoid import signed_distance, signed_distance_shape_gradient
+
+
+def random_spd(rng: np.random.Generator, n: int, low: float = 0.1, high: float = 1.0) -> np.ndarray:
+    V, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    return (V * rng.uniform(low, high, size=n) ** 2) @ V.T
+
+
+def random_shape(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A shape factor ``X = Q^{1/2} W`` with ``det X > 0`` and well separated singular values."""
+    axes, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    radii = 0.3 + 0.25 * np.arange(n) + rng.uniform(0.0, 0.05, size=n)
+    W, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    if np.linalg.det(W) < 0:
+        W[:, 0] = -W[:, 0]
+    return np.asarray(((axes * radii) @ axes.T) @ W)
+
+
+def brute_force_sd_2d(d: np.ndarray, Q: np.ndarray, Qb: np.ndarray, samples: int = 200_000) -> float:
+    """``max_l f(l)`` over a dense set of unit vectors (an independent check of MATH §3 in 2-D)."""
+    theta = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    L = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    f = L @ d - np.sqrt(np.einsum("ti,ij,tj->t", L, Q, L)) - np.sqrt(np.einsum("ti,ij,tj->t", L, Qb, L))
+    return float(f.max())
+
+
+def test_vec_convention_stacks_columns() -> None:
+    rng = np.random.default_rng(0)
+    n, m = 3, 2
+    q, X = rng.normal(size=n), rng.normal(size=(n, n))
+    A, B, U = rng.normal(size=(n, n)), rng.normal(size=(n, m)), rng.normal(size=(m, n))
+    z = to_vector(q, X)
+    assert np.array_equal(z[n:], X.T.ravel())  # columns one after the other
+    q2, X2 = from_vector(z, n)
+    assert np.array_equal(q2, q) and np.array_equal(X2, X)
+    # vec(A X) = (I ⊗ A) vec X and vec(B U) = (I ⊗ B) vec U (MATH §2)
+    assert np.allclose(to_vector(q, A @ X)[n:], np.kron(np.eye(n), A) @ z[n:])
+    w = to_vector(np.zeros(m), U)
+    assert np.allclose(to_vector(q, B @ U)[n:], np.kron(np.eye(n), B) @ w[m:])
+    u2, U2 = from_vector(w, m, n)
+    assert np.array_equal(U2, U) and np.array_equal(u2, np.zeros(m))
+
+
+def test_signed_distance_batch_matches_brute_force_in_2d() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        Q, Qb = random_spd(rng, 2), random_spd(rng, 2)
+        d = rng.normal(size=2) * 1.5
+        sd, l = signed_distance_batch(d[None], Q[None], Qb[None])
+        reference = brute_force_sd_2d(d, Q, Qb)
+        # The brute force sits below the maximum by O((2π / samples)²); ours is a value f(l), never above it.
+        assert sd[0] <= reference + 1e-9
+        if reference > 0:  # disjoint: the maximum is unique and Newton's method finds it
+            assert abs(sd[0] - reference) < 1e-8
+        assert abs(np.linalg.norm(l[0]) - 1.0) < 1e-12
+
+
+def test_signed_distance_batch_matches_the_geometry_helper() -> None:
+    rng = np.random.default_rng(2)
+    for n in (2, 3):
+        pairs = [(rng.normal(size=n) * 2.0, random_spd(rng, n), random_spd(rng, n)) for _ in range(40)]
+        d = np.array([p[0] for p in pairs])
+        Q = np.array([p[1] for p in pairs])
+        Qb = np.array([p[2] for p in pairs])
+        sd, l = signed_distance_batch(d, Q, Qb)
+        for k, (dk, Qk, Qbk) in enumerate(pairs):
+            ref = signed_distance(dk, Qk, np.zeros(n), Qbk)
+            if ref.value > 0:
+                assert abs(sd[k] - ref.value) < 1e-9
+                assert np.allclose(l[k], ref.direction, atol=1e-6)
+            else:  # overlapping: both are lower bounds of the same maximum, and close
+                assert abs(sd[k] - ref.value) < 0.05
+
+
+def test_signed_distance_of_balls_is_the_gap() -> None:
+    d = np.array([[3.0, 4.0], [0.1, 0.0]])
+    Q = np.array([np.eye(2) * 1.0, np.eye(2) * 0.25])
+    Qb = np.array([np.eye(2) * 4.0, np.eye(2) * 0.25])
+    sd, l = signed_distance_batch(d, Q, Qb)
+    assert np.allclose(sd, [5.0 - 1.0 - 2.0, 0.1 - 1.0])
+    assert np.allclose(l[0], [0.6, 0.8])
+
+
+def _central(f, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    grad = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        e = np.zeros_like(x)
+        e[idx] = eps
+        grad[idx] = (f(x + e) - f(x - e)) / (2 * eps)
+    return grad
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), n=st.sampled_from([2, 3]))
+def test_obstacle_constraint_gradients_against_finite_differences(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    X = random_shape(rng, n)
+    Qb = random_spd(rng, n)
+    q_b = np.zeros(n)
+    direction = rng.normal(size=n)
+    direction /= np.linalg.norm(direction)
+    q = direction * (2.5 + rng.uniform(0, 1))  # disjoint, where sd is smooth
+    delta = 0.05
+
+    def c_of(qq: np.ndarray, XX: np.ndarray) -> float:
+        return float(obstacle_constraint(qq[None], XX[None], q_b[None], Qb[None], delta)[0][0])
+
+    c, g_q, g_X, l = obstacle_constraint(q[None], X[None], q_b[None], Qb[None], delta)
+    assert np.allclose(g_q[0], _central(lambda qq: c_of(qq, X), q), atol=1e-7)
+    assert np.allclose(g_X[0], _central(lambda XX: c_of(q, XX), X), atol=1e-7)
+    # The same as the geometry helper's envelope gradients, with the sign of δ − sd.
+    ref = signed_distance(q, X @ X.T, q_b, Qb)
+    assert np.isclose(c[0], delta - ref.value, atol=1e-10)
+    assert np.allclose(g_X[0], -signed_distance_shape_gradient(ref, X), atol=1e-7)
+
+
+def test_obstacle_constraint_with_a_moving_obstacle_uses_its_centre_of_the_moment() -> None:
+    X = 0.3 * np.eye(2)
+    Qb = 0.04 * np.eye(2)
+    q = np.zeros((2, 2))
+    q_b = np.array([[1.0, 0.0], [2.0, 0.0]])  # the same obstacle at two times
+    c, _, _, _ = obstacle_constraint(q, np.array([X, X]), q_b, np.array([Qb, Qb]), 0.0)
+    assert np.allclose(-c, [1.0 - 0.3 - 0.2, 2.0 - 0.3 - 0.2])
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), n=st.sampled_from([2, 3]))
+def test_size_constraint_gradients_against_finite_differences(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    X = random_shape(rng, n)
+    for upper, radius in ((True, 0.7), (False, 0.2)):
+        c, grad, V = eigen_constraints(X[None], radius, upper)
+        lam = np.linalg.eigvalsh(X @ X.T)
+        sign = 1.0 if upper else -1.0
+        assert np.allclose(c[0], sign * (lam - radius**2) / (2 * radius))
+        for i in range(n):
+            fd = _central(lambda XX, i=i: float(eigen_constraints(XX[None], radius, upper)[0][0, i]), X)
+            assert np.allclose(grad[0, i], fd, atol=1e-7)
+        # Near the bound the scaled constraint is the singular-value margin to first order.
+        assert np.allclose(np.sqrt(lam), np.linalg.svd(X, compute_uv=False)[::-1])
+        assert np.allclose(V[0] @ np.diag(lam) @ V[0].T, X @ X.T)
+
+
+def test_norm_constraint_value_and_gradient() -> None:
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(4, 2))
+    U = rng.normal(size=(4, 2, 3))
+    for v, bound in ((u, 1.5), (U, 2.0)):
+        c, g = norm_constraint(v, bound)
+        norms = np.linalg.norm(v.reshape(4, -1), axis=1)
+        assert np.allclose(c, (norms**2 - bound**2) / (2 * bound))
+        for k in range(4):
+            fd = _central(lambda x, k=k: float(norm_constraint(x[None], bound)[0][0]), v[k])
+            assert np.allclose(g[k], fd, atol=1e-8)
+    # At the bound it equals ‖v‖ − b to first order: its derivative along v/‖v‖ is 1.
+    c_on, _ = norm_constraint(np.array([[1.5, 0.0]]), 1.5)
+    c_off, _ = norm_constraint(np.array([[1.5 + 1e-6, 0.0]]), 1.5)
+    assert np.isclose(c_on[0], 0.0) and np.isclose((c_off[0] - c_on[0]) / 1e-6, 1.0, atol=1e-6)
