@@ -17,6 +17,7 @@ ellipsoid_planner:
     diagnostics_rate: 2.0           # diagnostics, Hz (also sent at once on a phase change or a new plan)
     replan_period: 0.5              # least seconds between two obstacle-triggered replans (coalesced)
     estimate_obstacle_velocity: true  # velocity of each obstacle from its last two sightings (moving ones)
+    solver_process: true            # solve in a process of its own (false: a thread of the node's process)
     geometry_tolerance: 1.0e-4      # obstacle/target changes smaller than this are not changes
     use_feedback: false             # true: estimate (q, X) from formation/poses (MATH section 7)
     feedback_timeout: 0.5           # seconds after which formation/poses is stale (propagate instead)

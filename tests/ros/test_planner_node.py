@@ -84,6 +84,7 @@ def node() -> Iterator[PlannerNode]:
         parameter_overrides=[
             Parameter("scenario", value=str(SCENARIO)),
             Parameter("start_wait", value=30.0),  # keep the solver idle: only the callbacks are tested
+            Parameter("solver_process", value=False),
         ],
     )
     try:
@@ -146,7 +147,11 @@ def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch:
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = PlannerNode(
         context=context,
-        parameter_overrides=[Parameter("scenario", value=str(SCENARIO)), Parameter("start_wait", value=0.0)],
+        parameter_overrides=[
+            Parameter("scenario", value=str(SCENARIO)),
+            Parameter("start_wait", value=0.0),
+            Parameter("solver_process", value=False),  # the patched solve lives in this process
+        ],
     )
     try:
         deadline = time.monotonic() + 10.0

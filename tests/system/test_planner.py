@@ -202,16 +202,23 @@ def test_an_obstacle_added_mid_manoeuvre_is_taken_into_account_by_the_next_repla
         )
 
     first_new = watch.wait_for(first_of_new_plan, 5.0, "the first setpoint of the new plan")
+    # While the solver worked, the setpoints kept coming from the last good plan.
+    during = [conv.seconds_from_stamp(r.msg.header.stamp) for r in setpoints[max(added_at - 1, 0) :]]
+    during = [t for t in during if t <= started + 1e-6]
+    longest_gap = float(np.max(np.diff(during))) if len(during) > 1 else 0.0
     latency = {
         "method": method,
         "message_to_first_new_setpoint_s": first_new.t - sent_at,
         "message_to_first_new_setpoint_by_stamps_s": started - sent_stamp,
         "planner_replan_latency_s": float(status["replan_latency_s"]),
         "solve_time_s": float(status["solve_time_s"]),
+        "setpoints_while_solving": len(during),
+        "longest_setpoint_gap_while_solving_s": longest_gap,
     }
     print("replan latency:", json.dumps(latency))
     (tmp_path / "replan_latency.json").write_text(json.dumps(latency, indent=2))
     assert all(math.isfinite(v) and v >= 0.0 for k, v in latency.items() if k != "method")
+    assert longest_gap < 0.25  # the solver thread does not hold up the 50 Hz setpoint timer
 
     watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 40.0, "the end of the manoeuvre")
     after = decoded(setpoints[added_at:])

@@ -29,9 +29,13 @@ lock around small state updates. The plan in force is swapped under that lock.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import signal
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,7 +60,7 @@ from .node_support import RefusalLog, latched_qos, qos_for, resolve_path, run_no
 NODE_NAME = "ellipsoid_planner"
 
 #: Parameters that only take effect at start-up.
-READ_ONLY = ("scenario", "frame_id", "use_feedback")
+READ_ONLY = ("scenario", "frame_id", "use_feedback", "solver_process")
 
 _WEIGHT_KEYS = ("alpha", "beta", "gamma_obstacle", "gamma_shape", "lambda_center", "lambda_shape")
 _CONSTRAINT_KEYS = ("mu", "nu", "r_min", "r_max", "delta")
@@ -85,6 +89,7 @@ class PlannerConfig:
     tube_markers: int
     start_wait: float
     estimate_obstacle_velocity: bool
+    solver_process: bool
     start_subscribers: int
     target_tolerance_center: float
     target_tolerance_configuration: float
@@ -219,6 +224,7 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         tube_markers=tube,
         start_wait=_number(values, "start_wait", minimum=0.0),
         estimate_obstacle_velocity=_flag(values, "estimate_obstacle_velocity"),
+        solver_process=_flag(values, "solver_process"),
         start_subscribers=start_subscribers,
         target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
         target_tolerance_configuration=_number(
@@ -248,6 +254,7 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "tube_markers": 12,
         "start_wait": 2.0,
         "estimate_obstacle_velocity": True,
+        "solver_process": True,
         "start_subscribers": 1,
         "target_tolerance.center": target.tolerance_center if target else 0.05,
         "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
@@ -257,6 +264,67 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
     for key in _CONSTRAINT_KEYS:
         values[f"constraints.{key}"] = float(getattr(scenario.constraints, key))
     return values
+
+
+def solve_job(
+    scenario: Scenario, method: str, integrator: str, warm_start: Any, options: Mapping[str, Any]
+) -> tuple[str, Any]:
+    """One solve, as a picklable outcome: ``("ok", SolveResult)`` or ``("error", reason)``.
+
+    Runs in the solver process; exceptions do not cross (some do not unpickle).
+    """
+    try:
+        return "ok", solve(scenario, method=method, integrator=integrator, warm_start=warm_start, **options)
+    except NoSolutionError as exc:
+        return "error", f"no solution: {exc}"
+    except ModuleNotFoundError as exc:  # e.g. core/ilqr.py not in this build: say so, keep the last plan
+        return "error", f"method '{method}' is not available in this build ({exc})"
+    except Exception as exc:  # a solver bug must not kill the node; it is reported instead
+        return "error", f"solver error: {type(exc).__name__}: {exc}"
+
+
+def certify_job(scenario: Scenario, trajectory: Any) -> tuple[str, Any]:
+    """The certificate (MATH §6) as a picklable outcome, like :func:`solve_job`."""
+    try:
+        return "ok", certify(scenario, trajectory)
+    except Exception as exc:  # a certificate bug must not kill the node
+        return "error", f"{type(exc).__name__}: {exc}"
+
+
+def solver_process_init() -> None:
+    """The solver process leaves Ctrl-C to the node, which stops it, and ends if the node dies (SIGKILL)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def watch_parent() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
+
+
+def warm_up() -> bool:
+    """Import the solvers in the solver process before the first request."""
+    import importlib
+
+    for module in ("riccati", "ilqr", "certificate"):
+        try:
+            importlib.import_module(f"ellipsoid_ros.core.{module}")
+        except ImportError:
+            pass
+    return True
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """End the solver process now (a solve in progress included) and the pool's threads with it."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+    for process in processes:
+        process.join(timeout=2.0)
 
 
 class PlannerNode(Node):
@@ -324,6 +392,16 @@ class PlannerNode(Node):
         self._markers_timer = self.create_timer(1.0 / self.config.markers_rate, self._publish_markers)
         self._diag_timer = self.create_timer(1.0 / self.config.diagnostics_rate, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._pool: ProcessPoolExecutor | None = None
+        if self.config.solver_process:
+            # A process of its own (spawned: no fork of DDS threads), so the solver does not share
+            # the interpreter lock with the setpoint timer; warmed up now, imports and all.
+            self._pool = ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=solver_process_init,
+            )
+            self._pool.submit(warm_up)
         self._worker = threading.Thread(target=self._work, name="planner-solver", daemon=True)
         self._worker.start()
         target = (
@@ -545,17 +623,8 @@ class PlannerNode(Node):
             # delay the new plan; the constrained method certifies as part of its solve.
             deferred = method == "paper"
             options: dict[str, Any] = {"certify_result": False} if deferred else {}
-            try:
-                result = solve(
-                    request.scenario, method=method, integrator=integrator, warm_start=warm, **options
-                )
-                error = None
-            except NoSolutionError as exc:
-                result, error = None, f"no solution: {exc}"
-            except ModuleNotFoundError as exc:  # core/ilqr.py not in this build: say so, keep the last plan
-                result, error = None, f"method '{method}' is not available in this build ({exc})"
-            except Exception as exc:  # a solver bug must not kill the node; it is reported instead
-                result, error = None, f"solver error: {type(exc).__name__}: {exc}"
+            outcome, value = self._run(solve_job, request.scenario, method, integrator, warm, options)
+            result, error = (value, None) if outcome == "ok" else (None, str(value))
             elapsed = time.perf_counter() - started
             with self._lock:
                 self._last_solve = {
@@ -586,10 +655,10 @@ class PlannerNode(Node):
     def _certify(self, request: PlanRequest, result: Any) -> None:
         """The exact certificate of a plan already in force (MATH §6), for the diagnostics."""
         started = time.perf_counter()
-        try:
-            certificate = certify(request.scenario, result.trajectory)
-        except Exception as exc:  # a certificate bug must not kill the node
-            self.get_logger().warning(f"certificate of plan {request.id} failed: {type(exc).__name__}: {exc}")
+        outcome, certificate = self._run(certify_job, request.scenario, result.trajectory)
+        if outcome != "ok":
+            if not self._stop:
+                self.get_logger().warning(f"certificate of plan {request.id} failed: {certificate}")
             return
         with self._lock:
             self._certificates[request.id] = certificate
@@ -597,6 +666,23 @@ class PlannerNode(Node):
             if len(self._certificates) > 16:
                 del self._certificates[min(self._certificates)]
         self._diagnostics_due = True
+
+    def _run(self, job: Any, *args: Any) -> tuple[str, Any]:
+        """``job(*args)`` in the solver process (``solver_process``), else in this thread."""
+        pool = self._pool
+        if pool is not None:
+            try:
+                outcome: tuple[str, Any] = pool.submit(job, *args).result()
+                return outcome
+            except Exception as exc:  # a broken or unpicklable pool: carry on without it
+                if self._stop:
+                    return "error", "stopped"
+                self.get_logger().warning(
+                    f"solver process failed ({type(exc).__name__}: {exc}); solving in the node's process"
+                )
+                self._pool = None
+                _stop_pool(pool)
+        return job(*args)  # type: ignore[no-any-return]
 
     def _startup_wait(self) -> float:
         """Seconds the first plan still waits (``start_wait`` at most).
@@ -840,6 +926,9 @@ class PlannerNode(Node):
         with self._wake:
             self._stop = True
             self._wake.notify_all()
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            _stop_pool(pool)  # a solve in progress there ends now
         self._worker.join(timeout=10.0)
         super().destroy_node()
 
