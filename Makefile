@@ -19,8 +19,8 @@ $(BENCH_STAMP): $(STAMP) requirements/bench.txt
 	touch $@
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check ellipsoid_ros tests bench
-	$(VENV)/bin/ruff format --check ellipsoid_ros tests bench
+	$(VENV)/bin/ruff check ellipsoid_ros tests bench examples
+	$(VENV)/bin/ruff format --check ellipsoid_ros tests bench examples
 	$(VENV)/bin/mypy
 
 # The whole suite: pure core, conversions and nodes in-process, nodes as processes.
