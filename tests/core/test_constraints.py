@@ -122,7 +122,7 @@ def test_obstacle_constraint_gradients_against_finite_differences(seed: int, n: 
     def c_of(qq: np.ndarray, XX: np.ndarray) -> float:
         return float(obstacle_constraint(qq[None], XX[None], q_b[None], Qb[None], delta)[0][0])
 
-    c, g_q, g_X, l = obstacle_constraint(q[None], X[None], q_b[None], Qb[None], delta)
+    c, g_q, g_X, _ = obstacle_constraint(q[None], X[None], q_b[None], Qb[None], delta)
     assert np.allclose(g_q[0], _central(lambda qq: c_of(qq, X), q), atol=1e-7)
     assert np.allclose(g_X[0], _central(lambda XX: c_of(q, XX), X), atol=1e-7)
     # The same as the geometry helper's envelope gradients, with the sign of δ − sd.
@@ -151,7 +151,9 @@ def test_size_constraint_gradients_against_finite_differences(seed: int, n: int)
         sign = 1.0 if upper else -1.0
         assert np.allclose(c[0], sign * (lam - radius**2) / (2 * radius))
         for i in range(n):
-            fd = _central(lambda XX, i=i: float(eigen_constraints(XX[None], radius, upper)[0][0, i]), X)
+            fd = _central(
+                lambda XX, i=i, r=radius, up=upper: float(eigen_constraints(XX[None], r, up)[0][0, i]), X
+            )
             assert np.allclose(grad[0, i], fd, atol=1e-7)
         # Near the bound the scaled constraint is the singular-value margin to first order.
         assert np.allclose(np.sqrt(lam), np.linalg.svd(X, compute_uv=False)[::-1])
@@ -167,7 +169,7 @@ def test_norm_constraint_value_and_gradient() -> None:
         norms = np.linalg.norm(v.reshape(4, -1), axis=1)
         assert np.allclose(c, (norms**2 - bound**2) / (2 * bound))
         for k in range(4):
-            fd = _central(lambda x, k=k: float(norm_constraint(x[None], bound)[0][0]), v[k])
+            fd = _central(lambda x, b=bound: float(norm_constraint(x[None], b)[0][0]), v[k])
             assert np.allclose(g[k], fd, atol=1e-8)
     # At the bound it equals ‖v‖ − b to first order: its derivative along v/‖v‖ is 1.
     c_on, _ = norm_constraint(np.array([[1.5, 0.0]]), 1.5)

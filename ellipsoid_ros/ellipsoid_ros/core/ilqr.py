@@ -12,8 +12,9 @@ Problem: minimise ``J_h`` of MATH §5b with ``γ_b = 0`` over the zero-order-hol
   and its gradient at those points are exact), and at ``t1``,
 - the target set ``‖q_N − q_T‖ ≤ ε_q``, ``‖Q_N − Q_T‖_F ≤ ε_Q`` (on by default).
 
-Every inequality is tightened by ``margin`` (default: the tolerance), so that a solution
-whose tightened violation is within half the tolerance satisfies the original ones.
+Every inequality is tightened by ``margin`` (default: the tolerance); the solver stops when the
+tightened violation is below ``0.9 margin`` (or half the tolerance if that is larger), so with
+the default the original constraints hold with ``0.1 × tolerance`` to spare at every check point.
 
 Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` and penalty
 increases ``ρ ← φ ρ`` where a violation did not fall enough; an inner iLQR loop on ALTRO's
@@ -949,7 +950,7 @@ def solve_constrained(
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
     scenario.require_target()
     result = _solve(scenario, opts, warm_start, initial_controls)
-    if result.converged or not opts.enforce_target:
+    if result.converged or result.certificate.certified or not opts.enforce_target:
         return result
     # Not met with the target set as a constraint: the target may be unreachable under (3)–(6).
     # Solve again with the target only in the cost; if that meets (3)–(6), return that safe plan
@@ -992,6 +993,9 @@ def _solve(
     start = time.perf_counter()
     P = _problem(scenario, opts)
     tol = opts.tolerance
+    # Accepted tightened violation: with the default margin = tolerance, the original constraints
+    # then hold with 0.1 × tolerance to spare at every check point.
+    accept = max(0.9 * P.margin, 0.5 * tol)
 
     mult: _Multipliers | None = None
     if warm_start is not None:
@@ -1072,7 +1076,7 @@ def _solve(
         history.append(
             {"outer": float(outer), "iterations": float(iterations), "merit": merit, "violation": max_v}
         )
-        if max_v <= 0.5 * tol and inner_ok and inner_tol <= opts.inner_tolerance:
+        if max_v <= accept and inner_ok and inner_tol <= opts.inner_tolerance:
             if refinements < opts.max_refinements:
                 new_steps, new_fractions = _refinement_points(P, z, w, values)
                 keep = new_fractions > 0  # never the fixed initial state
@@ -1090,10 +1094,10 @@ def _solve(
         _update_multipliers(P, values, mult)
         for kind in P.kinds:
             # Grow the penalty only where the violation did not fall enough (Nocedal & Wright, Alg. 17.4).
-            if viol[kind] > 0.5 * tol and viol[kind] > 0.25 * previous_viol.get(kind, math.inf):
+            if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf):
                 mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
         previous_viol = viol
-        if all(mult.rho[k] >= opts.penalty_max for k in P.kinds if viol[k] > 0.5 * tol) and max_v > 0.5 * tol:
+        if all(mult.rho[k] >= opts.penalty_max for k in P.kinds if viol[k] > accept) and max_v > accept:
             stalled = len(history) >= 8 and history[-1]["violation"] >= 0.1 * history[-8]["violation"]
             if stalled:
                 break
@@ -1157,7 +1161,7 @@ def _refinement_points(
     On every step near an active state constraint the exact intra-step path is sampled
     ``fine`` times finer than the check points; at each interior local maximum of a
     constraint a parabola through it and its neighbours locates the peak, which is
-    evaluated exactly and kept when its tightened violation exceeds half the margin.
+    evaluated exactly and kept when its tightened violation exceeds ``0.9 margin``.
     """
     N, S, n = P.N, P.S, P.n
     kinds_here = [k for k in ("obstacle", "size_max", "size_min") if k in P.kinds]
@@ -1187,7 +1191,6 @@ def _refinement_points(
     )
     left, mid, right = cf[:, :-2], cf[:, 1:-1], cf[:, 2:]
     peak = (mid >= left) & (mid >= right) & (mid > -window) & np.isfinite(mid)
-    peak &= (np.arange(1, F)[None, :, None] % fine) != 0  # the check points themselves are enforced
     ks, idx, _ = np.nonzero(peak)
     if ks.size == 0:
         return np.zeros(0, dtype=int), np.zeros(0)
@@ -1197,6 +1200,11 @@ def _refinement_points(
     )
     frac = (idx + 1 + np.clip(shift, -1.0, 1.0)) / F
     steps = near[ks]
+    # A peak at a check point is enforced already; one next to it (between fine points) is not.
+    off_grid = np.abs(frac * S - np.round(frac * S)) > 1e-6
+    frac, steps = frac[off_grid], steps[off_grid]
+    if steps.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
     frac, unique = np.unique(np.round(steps + frac, 12), return_index=True)
     steps = steps[unique]
     frac = frac - steps
@@ -1204,7 +1212,7 @@ def _refinement_points(
     qe = np.einsum("eab,eb->ea", A_e, q[steps]) + np.einsum("eab,eb->ea", B_e, u[steps])
     Xe = np.einsum("eab,ebc->eac", A_e, X[steps]) + np.einsum("eab,ebc->eac", B_e, U[steps])
     ce = _state_constraint_values(P, qe, Xe, P.t[steps] + P.h * frac)
-    keep = np.max(ce, axis=1) > 0.5 * P.margin
+    keep = np.max(ce, axis=1) > 0.9 * P.margin
     return steps[keep], frac[keep]
 
 

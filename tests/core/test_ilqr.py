@@ -1,0 +1,428 @@
+"""The constrained method (MATH §6): certified plans checked independently of the solver and of the
+certificate, the unconstrained special case against the paper method, warm starts, infeasible cases,
+the feedback policy and the result's contents."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import Phase, given, settings
+from hypothesis import strategies as st
+
+from ellipsoid_ros.core.constraints import to_vector
+from ellipsoid_ros.core.dynamics import discretize
+from ellipsoid_ros.core.ellipsoid import signed_distances
+from ellipsoid_ros.core.errors import ScenarioError
+from ellipsoid_ros.core.ilqr import FeedbackPolicy, solve_constrained
+from ellipsoid_ros.core.results import CONSTRAINT_KEYS, SolveResult
+from ellipsoid_ros.core.riccati import solve_paper
+from ellipsoid_ros.core.scenario import Obstacle, Scenario, load_scenario
+from ellipsoid_ros.core.solve import solve
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+TOL = 1e-6
+
+
+def scenario(name: str) -> Scenario:
+    return load_scenario(SCENARIOS / f"{name}.yaml")
+
+
+def without_obstacle_weights(sc: Scenario) -> Scenario:
+    obstacles = tuple(dataclasses.replace(ob, gamma=0.0) for ob in sc.obstacles)
+    return sc.replace(obstacles=obstacles, weights=dataclasses.replace(sc.weights, gamma_obstacle=0.0))
+
+
+# --------------------------------------------------------------------------- an independent check
+
+
+def intra_step_states(sc: Scenario, result: SolveResult, fine: int) -> tuple[np.ndarray, ...]:
+    """The exact path of the output tables (ZOH, MATH §5b) at ``fine`` points per step, and t1."""
+    tr = result.trajectory
+    t, q, X, u, U = tr.t, tr.q, tr.X, tr.u, tr.U
+    h = float(t[1] - t[0])
+    times, qs, Xs = [], [], []
+    for j in range(fine):
+        A_s, B_s = discretize(sc.A, sc.B, h * j / fine)
+        times.append(t[:-1] + h * j / fine)
+        qs.append(q[:-1] @ A_s.T + u @ B_s.T)
+        Xs.append(np.einsum("ab,kbc->kac", A_s, X[:-1]) + np.einsum("ab,kbc->kac", B_s, U))
+    times.append(t[-1:])
+    qs.append(q[-1:])
+    Xs.append(X[-1:])
+    return np.concatenate(times), np.concatenate(qs), np.concatenate(Xs)
+
+
+def independent_violations(sc: Scenario, result: SolveResult, fine: int = 32) -> dict[str, float]:
+    """Every constraint (3)–(6) re-evaluated from the output tables, without the solver or the certificate.
+
+    Clearances come from a dense sampling of unit directions (2-D) or from the geometry
+    helper's signed distance (any n); states between samples from the exact ZOH map.
+    """
+    c = sc.constraints
+    tr = result.trajectory
+    out = dict.fromkeys(CONSTRAINT_KEYS, 0.0)
+    if math.isfinite(c.mu):
+        out["control_u"] = max(0.0, float(np.max(np.linalg.norm(tr.u, axis=1) - c.mu)))
+    if math.isfinite(c.nu):
+        out["control_U"] = max(0.0, float(np.max(np.linalg.norm(tr.U, axis=(1, 2)) - c.nu)))
+    times, q, X = intra_step_states(sc, result, fine)
+    sigma = np.linalg.svd(X, compute_uv=False)
+    if math.isfinite(c.r_max):
+        out["size_max"] = max(0.0, float(np.max(sigma[:, 0] - c.r_max)))
+    if c.r_min > 0:
+        out["size_min"] = max(0.0, float(np.max(c.r_min - sigma[:, -1])))
+    clearance = math.inf
+    Q = np.einsum("kij,klj->kil", X, X)
+    for ob in sc.obstacles:
+        centres = ob.center_at(times, sc.t0)
+        if sc.n == 2:
+            theta = np.linspace(0.0, 2 * np.pi, 4000, endpoint=False)
+            L = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+            f = (
+                (q - centres) @ L.T
+                - np.sqrt(np.einsum("ti,kij,tj->kt", L, Q, L))
+                - np.sqrt(np.einsum("ti,ij,tj->t", L, ob.configuration, L))[None, :]
+            )
+            # Refine the best sampled direction by a local dense scan (the maximum is smooth when disjoint).
+            best = theta[np.argmax(f, axis=1)]
+            local = best[:, None] + np.linspace(-2e-3, 2e-3, 201)[None, :]
+            Ll = np.stack([np.cos(local), np.sin(local)], axis=2)
+            fl = (
+                np.einsum("kti,ki->kt", Ll, q - centres)
+                - np.sqrt(np.einsum("kti,kij,ktj->kt", Ll, Q, Ll))
+                - np.sqrt(np.einsum("kti,ij,ktj->kt", Ll, ob.configuration, Ll))
+            )
+            sd = fl.max(axis=1)
+        else:
+            sd = signed_distances(q, Q, centres, ob.configuration).values
+        clearance = min(clearance, float(sd.min()))
+        out["obstacle"] = max(out["obstacle"], c.delta - float(sd.min()))
+    out["min_clearance"] = clearance
+    target = sc.require_target()
+    out["target_center"] = float(np.linalg.norm(tr.q[-1] - target.center))
+    out["target_configuration"] = float(np.linalg.norm(tr.Q[-1] - target.configuration))
+    return out
+
+
+def assert_safe(sc: Scenario, result: SolveResult) -> None:
+    """Certified, and the independent re-evaluation agrees: (3)–(6) within the tolerance, target reached."""
+    assert result.certificate.certified, result.message
+    assert result.converged
+    check = independent_violations(sc, result)
+    for key in CONSTRAINT_KEYS:
+        assert check[key] <= TOL, (key, check[key])
+        assert result.certificate.max_violation[key] <= TOL
+    target = sc.require_target()
+    assert check["target_center"] <= target.tolerance_center
+    assert check["target_configuration"] <= target.tolerance_configuration
+    if sc.obstacles:
+        # The certificate's smallest clearance is a lower bound of the true one; the dense check an
+        # upper bound (finitely many times); both sit at δ here.
+        assert result.certificate.min_clearance <= check["min_clearance"] + 1e-7
+        assert abs(result.certificate.min_clearance - check["min_clearance"]) < 1e-5
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def paper_scenario() -> Scenario:
+    return scenario("paper_obstacle")
+
+
+@pytest.fixture(scope="module")
+def paper_result(paper_scenario: Scenario) -> SolveResult:
+    return solve_constrained(paper_scenario)
+
+
+@pytest.fixture(scope="module")
+def gap_result() -> tuple[Scenario, SolveResult]:
+    sc = scenario("gap")
+    return sc, solve_constrained(sc)
+
+
+# --------------------------------------------------------------------------- certified plans
+
+
+def test_paper_scenario_is_certified_and_checks_out_independently(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    assert_safe(paper_scenario, paper_result)
+    # The unconstrained optimum crosses the obstacle, so the clearance constraint is active.
+    free = solve_paper(without_obstacle_weights(paper_scenario), certify_result=False)
+    assert independent_violations(paper_scenario, free, fine=4)["obstacle"] > 0.1
+    assert abs(paper_result.certificate.min_clearance - paper_scenario.constraints.delta) < 1e-5
+    # Optimality: the price of the detour over the unconstrained optimum is positive.
+    assert paper_result.details["objective"] > free.cost
+
+
+def test_gap_is_passed_by_changing_the_shape(gap_result: tuple[Scenario, SolveResult]) -> None:
+    sc, result = gap_result
+    assert_safe(sc, result)
+    walls = sc.obstacles
+    gap = (walls[0].center[1] - math.sqrt(walls[0].configuration[1, 1])) - (
+        walls[1].center[1] + math.sqrt(walls[1].configuration[1, 1])
+    )
+    start_width = 2 * float(np.linalg.svd(sc.X0, compute_uv=False).min())
+    assert gap < start_width  # the container does not fit as it starts
+    # Where it passes the narrowest place (x = 2, between the walls' tips) its half-height, the
+    # support in y, is at most (gap − 2δ) / 2 (the walls' ends are round, so only near x = 2).
+    tr = result.trajectory
+    nearest = int(np.argmin(np.abs(tr.q[:, 0] - walls[0].center[0])))
+    assert abs(tr.q[nearest, 0] - walls[0].center[0]) < 0.03 and abs(tr.q[nearest, 1]) < 0.02
+    assert math.sqrt(tr.Q[nearest, 1, 1]) <= (gap - 2 * sc.constraints.delta) / 2 + 2e-3
+    sigma = np.linalg.svd(tr.X, compute_uv=False)
+    assert sigma.min() >= sc.constraints.r_min - TOL
+    assert sigma[:, -1].min() < 0.26  # it shrank in one direction from 0.5
+
+
+def test_moving_obstacle_is_cleared_at_its_position_of_the_moment() -> None:
+    sc = scenario("moving_obstacle")
+    assert any(ob.moving for ob in sc.obstacles)
+    result = solve_constrained(sc)
+    assert_safe(sc, result)
+    # The clearance that matters is the one from where the obstacle is at each moment: against its
+    # start position, frozen, the plan's clearance is a different number.
+    index = next(i for i, ob in enumerate(sc.obstacles) if ob.moving)
+    moving = sc.obstacles[index]
+    alone = sc.replace(obstacles=(moving,))
+    frozen = sc.replace(obstacles=(dataclasses.replace(moving, velocity=0.0 * moving.velocity),))
+    along = independent_violations(alone, result)["min_clearance"]
+    assert abs(along - result.certificate.clearance_per_obstacle[index]) < 1e-5
+    assert abs(independent_violations(frozen, result)["min_clearance"] - along) > 1e-2
+
+
+def test_three_dimensions_with_a_rectangular_B() -> None:
+    sc = scenario("constrained_3d")
+    assert sc.B.shape == (3, 2) and len(sc.obstacles) == 3 and any(ob.moving for ob in sc.obstacles)
+    result = solve_constrained(sc)
+    assert_safe(sc, result)
+    assert result.trajectory.u.shape == (100, 2) and result.trajectory.U.shape == (100, 2, 3)
+
+
+@settings(max_examples=4, deadline=None, derandomize=True, phases=[Phase.explicit, Phase.generate])
+@given(
+    offset=st.floats(0.05, 0.25),
+    side=st.sampled_from([-1.0, 1.0]),
+    target_y=st.floats(-0.8, 0.8),
+    a=st.floats(0.15, 0.35),
+    b=st.floats(0.15, 0.35),
+    angle=st.floats(0.0, math.pi),
+)
+def test_random_feasible_scenarios_satisfy_every_constraint(
+    offset: float, side: float, target_y: float, a: float, b: float, angle: float
+) -> None:
+    """An obstacle near the middle of the straight path, in open space, with loose bounds: always feasible.
+
+    The obstacle is off the straight line by at least 0.05 (a perfectly symmetric obstacle on the
+    line is a tie the method does not break reliably; see the report of the constrained method).
+    """
+    R = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    start, goal = np.array([0.0, 0.0]), np.array([3.0, target_y])
+    normal = np.array([-(goal - start)[1], (goal - start)[0]]) / np.linalg.norm(goal - start)
+    obstacle = Obstacle(
+        center=0.5 * (start + goal) + side * offset * normal,
+        configuration=R @ np.diag([a * a, b * b]) @ R.T,
+        velocity=np.zeros(2),
+        gamma=0.0,
+        name="random",
+    )
+    base = scenario("paper_obstacle")
+    target = dataclasses.replace(base.require_target(), center=goal)
+    sc = base.replace(
+        steps=30,
+        X0=0.3 * np.eye(2),
+        target=dataclasses.replace(target, configuration=0.09 * np.eye(2), shape=0.3 * np.eye(2)),
+        obstacles=(obstacle,),
+        constraints=dataclasses.replace(base.constraints, mu=20.0, nu=10.0, r_min=0.1, r_max=0.6),
+    )
+    result = solve_constrained(sc)
+    assert_safe(sc, result)
+
+
+# --------------------------------------------------------------------------- the unconstrained special case
+
+
+@pytest.mark.parametrize("far_obstacle", [False, True])
+def test_without_active_constraints_it_is_the_paper_method(
+    paper_scenario: Scenario, far_obstacle: bool
+) -> None:
+    obstacles = ()
+    if far_obstacle:  # present but never active: the same optimum
+        far = dataclasses.replace(paper_scenario.obstacles[0], center=np.array([-5.0, 8.0]), gamma=0.0)
+        obstacles = (far,)
+    sc = without_obstacle_weights(paper_scenario).replace(obstacles=obstacles, integrator="zoh")
+    ours = solve_constrained(sc)
+    paper = solve_paper(sc)
+    a, b = ours.trajectory, paper.trajectory
+    for field in ("q", "X", "u", "U"):
+        assert np.max(np.abs(getattr(a, field) - getattr(b, field))) < 1e-9, field
+    assert abs(ours.details["objective"] - paper.cost) < 1e-9 * paper.cost
+    assert abs(ours.cost - paper.cost) < 1e-9 * paper.cost
+    assert paper.value_at_t0 is not None and abs(ours.cost - paper.value_at_t0) < 1e-8 * paper.cost
+    # The same feedback law away from the nominal (the gains are the discrete Riccati gains).
+    rng = np.random.default_rng(4)
+    for k in (0, 37, 99):
+        t = float(a.t[k])
+        q = a.q[k] + 0.01 * rng.normal(size=2)
+        X = a.X[k] + 0.01 * rng.normal(size=(2, 2))
+        u1, U1 = ours.policy.control(t, q, X)
+        u2, U2 = paper.policy.control(t, q, X)
+        assert np.allclose(u1, u2, atol=1e-8) and np.allclose(U1, U2, atol=1e-8)
+    assert ours.certificate.certified and ours.iterations <= 3
+
+
+# --------------------------------------------------------------------------- warm start
+
+
+def test_warm_start_from_a_shifted_earlier_solution(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    k = 20
+    tr = paper_result.trajectory
+    shifted = paper_scenario.replace(
+        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
+    )
+    warm = solve_constrained(shifted, warm_start=paper_result)
+    cold = solve_constrained(shifted)
+    assert_safe(shifted, warm)
+    assert warm.details["warm_started"] and not cold.details["warm_started"]
+    # Bellman: the tail of the optimum is (nearly) optimal for the tail problem, so few iterations.
+    assert warm.iterations < cold.iterations
+    assert warm.iterations <= 5
+    # Both are local solutions of the same problem to the solver's tolerances.
+    assert abs(warm.details["objective"] - cold.details["objective"]) < 1e-3 * cold.details["objective"]
+
+
+def test_warm_start_on_another_grid_with_a_moved_and_an_added_obstacle(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    k = 30
+    tr = paper_result.trajectory
+    moved = dataclasses.replace(paper_scenario.obstacles[0], center=paper_scenario.obstacles[0].center + 0.05)
+    added = Obstacle(
+        center=np.array([3.0, 3.3]),
+        configuration=0.04 * np.eye(2),
+        velocity=np.zeros(2),
+        gamma=0.0,
+        name="new",
+    )
+    sc = paper_scenario.replace(
+        t0=float(tr.t[k]), steps=50, q0=tr.q[k] + 0.01, X0=tr.X[k], obstacles=(moved, added)
+    )  # 50 steps over the remaining 0.7: another step length
+    warm = solve_constrained(sc, warm_start=paper_result)
+    assert_safe(sc, warm)
+    assert warm.trajectory.steps == 50 and abs(warm.trajectory.t[0] - tr.t[k]) < 1e-12
+
+
+def test_warm_start_from_a_paper_result(paper_scenario: Scenario) -> None:
+    paper = solve_paper(paper_scenario)
+    result = solve_constrained(paper_scenario, warm_start=paper)
+    assert_safe(paper_scenario, result)
+
+
+# --------------------------------------------------------------------------- infeasible problems
+
+
+def test_target_inside_an_obstacle_is_reported_not_certified(paper_scenario: Scenario) -> None:
+    rock = paper_scenario.obstacles[0]
+    target = dataclasses.replace(paper_scenario.require_target(), center=rock.center.copy())
+    sc = paper_scenario.replace(target=target)
+    result = solve_constrained(sc, max_iterations=60)
+    assert not result.certificate.certified
+    assert not result.converged
+    assert result.message.startswith("not certified") or "not reachable" in result.message
+    assert result.certificate.failures
+    check = independent_violations(sc, result, fine=8)
+    # The plan cannot both reach the target and clear the obstacle: one of them is really violated.
+    assert check["obstacle"] > TOL or check["target_center"] > target.tolerance_center
+
+
+def test_bounds_too_tight_to_arrive_in_time_are_reported(paper_scenario: Scenario) -> None:
+    sc = paper_scenario.replace(constraints=dataclasses.replace(paper_scenario.constraints, mu=2.0))
+    result = solve_constrained(sc, max_iterations=15)
+    assert not result.certificate.certified
+    failures = " ".join(result.certificate.failures)
+    assert "target" in failures or "control_u" in failures
+    # Distance / time exceeds mu: a plan that stays within mu cannot arrive, so something is violated.
+    check = independent_violations(sc, result, fine=8)
+    assert check["control_u"] > TOL or check["target_center"] > sc.require_target().tolerance_center
+
+
+# --------------------------------------------------------------------------- policy and result
+
+
+def test_policy_is_the_nominal_on_the_nominal_and_feedback_off_it(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    policy = paper_result.policy
+    assert isinstance(policy, FeedbackPolicy)
+    tr = paper_result.trajectory
+    h = paper_scenario.h
+    for k in (0, 10, 55, 99):
+        u, U = policy.control(float(tr.t[k]), tr.q[k], tr.X[k])
+        assert np.allclose(u, tr.u[k], atol=1e-12) and np.allclose(U, tr.U[k], atol=1e-12)
+        # Between samples, on the exact nominal path, the held control.
+        q_mid = tr.q[k] + 0.4 * h * tr.u[k]
+        X_mid = tr.X[k] + 0.4 * h * tr.U[k]
+        u, U = policy.control(float(tr.t[k]) + 0.4 * h, q_mid, X_mid)
+        assert np.allclose(u, tr.u[k], atol=1e-9) and np.allclose(U, tr.U[k], atol=1e-9)
+    # Off the nominal the gains act: u = u_k + K_k (z − z_k).
+    dq = np.array([0.02, -0.01])
+    u, _ = policy.control(float(tr.t[50]), tr.q[50] + dq, tr.X[50])
+    K = paper_result.details["gains"][50]
+    expected = tr.u[50] + K[:2, :2] @ dq
+    assert np.allclose(u, expected, atol=1e-10)
+    # After t1 it regulates to the terminal state (A = 0: no feedforward), and saturates at mu.
+    u, U = policy.control(paper_scenario.t1 + 1.0, tr.q[-1], tr.X[-1])
+    assert np.allclose(u, 0.0) and np.allclose(U, 0.0)
+    u, _ = policy.control(float(tr.t[50]), tr.q[50] + 100.0, tr.X[50])
+    assert np.linalg.norm(u) <= paper_scenario.constraints.mu * (1 + 1e-12)
+
+
+def test_result_reports_multipliers_gains_and_value_function(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    r = paper_result
+    N, n, m = paper_scenario.steps, paper_scenario.n, paper_scenario.m
+    nz, nw = n + n * n, m + m * n
+    d = r.details
+    assert d["gains"].shape == (N, nw, nz)
+    assert d["value_gradient"].shape == (N + 1, nz) and d["value_hessian"].shape == (N + 1, nz, nz)
+    assert np.allclose(d["value_hessian"], np.swapaxes(d["value_hessian"], 1, 2))
+    assert np.all(np.linalg.eigvalsh(d["value_hessian"]) > -1e-9)
+    mult = d["multipliers"]
+    lam = mult["obstacle"]
+    assert lam.shape == (mult["check_times"].size, 1) and np.all(lam >= 0)
+    assert lam.max() > 0  # the clearance constraint is active
+    # Complementary slackness: no force where the clearance is well above δ.
+    times = mult["check_times"]
+    k = np.minimum((times - paper_scenario.t0) // paper_scenario.h, N - 1).astype(int)
+    s = times - r.trajectory.t[k]
+    q = r.trajectory.q[k] + s[:, None] * r.trajectory.u[k]
+    X = r.trajectory.X[k] + s[:, None, None] * r.trajectory.U[k]
+    rock = paper_scenario.obstacles[0]
+    sd = signed_distances(q, np.einsum("kij,klj->kil", X, X), rock.center, rock.configuration).values
+    assert np.all(lam[sd > paper_scenario.constraints.delta + 0.01, 0] == 0.0)
+    assert set(d["max_violation_solver"]) >= {"obstacle", "control_u", "size_min"}
+    assert r.method == "constrained" and r.integrator == "zoh" and r.value_at_t0 is None
+    assert r.iterations >= 1 and r.solve_time_s > 0
+    summary = r.summary()
+    assert summary["certified"] is True and summary["steps"] == N
+
+
+def test_dispatch_through_solve_and_option_errors(paper_scenario: Scenario) -> None:
+    sc = without_obstacle_weights(paper_scenario).replace(obstacles=())
+    result = solve(sc, method="constrained")
+    assert result.method == "constrained" and result.certificate.certified
+    with pytest.raises(ScenarioError, match="unknown option"):
+        solve_constrained(sc, no_such_option=1)
+    with pytest.raises(ScenarioError, match="target"):
+        solve_constrained(sc.replace(target=None))
+    # Vector form helpers agree with the trajectory tables.
+    z0 = to_vector(result.trajectory.q[0], result.trajectory.X[0])
+    assert np.allclose(z0[:2], sc.q0) and np.allclose(z0[2:], sc.X0.T.ravel())
