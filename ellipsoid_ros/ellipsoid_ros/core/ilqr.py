@@ -45,7 +45,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_factor, cho_solve
 
 from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
 from .cost import sampled_cost
@@ -407,29 +406,50 @@ def _objective(P: _Problem, z: FloatArray, w: FloatArray) -> float:
     return J + P.lam_q * float(eq @ eq) + P.lam_X * float(np.sum(eX * eX))
 
 
-def _values(P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None) -> _Values:
+#: Points whose ball-bound clearance exceeds the bound by this much skip the exact signed distance.
+_FAR = 0.25
+
+
+def _values(
+    P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None, exact: BoolArray | None = None
+) -> _Values:
+    """Constraint values along ``(z, w)``; ``exact`` marks obstacle pairs that need the exact ``sd``."""
     qc, Xc = _check_states(P, z, w)
     C, n, nb = P.points, P.n, P.nb
     eye = np.eye(n)
     Qc = np.einsum("kij,klj->kil", Xc, Xc)
+    lam_Q, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
     if nb:
-        rep_q = np.repeat(qc, nb, axis=0)
-        rep_X = np.repeat(Xc, nb, axis=0)
-        Q_b = np.tile(P.Q_b, (C, 1, 1))
-        c_obs, _, _, l = obstacle_constraint(
-            rep_q,
-            rep_X,
-            P.q_b.reshape(-1, n),
-            Q_b,
-            P.delta + P.margin,
-            None if l0 is None else l0.reshape(-1, n),
+        # Far from an obstacle the ball bound sd ≥ ‖q − q_b‖ − r − r_b (MATH §3, the seed's form) is
+        # enough: such points are inactive by a wide margin and carry no multiplier.
+        diff = qc[:, None, :] - P.q_b
+        bound = (
+            np.linalg.norm(diff, axis=2)
+            - np.sqrt(np.maximum(lam_Q[:, -1], 0.0))[:, None]
+            - np.sqrt(np.linalg.eigvalsh(P.Q_b)[:, -1])[None, :]
         )
-        c_obs, l = c_obs.reshape(C, nb), l.reshape(C, nb, n)
+        c_obs = P.delta + P.margin - bound
+        far = c_obs < -_FAR
+        if exact is not None:
+            far &= ~exact
+        l = diff / np.maximum(np.linalg.norm(diff, axis=2), 1e-300)[:, :, None]
+        ci, bi = np.nonzero(~far)
+        if ci.size:
+            c_near, _, _, l_near = obstacle_constraint(
+                qc[ci],
+                Xc[ci],
+                P.q_b[ci, bi],
+                P.Q_b[bi],
+                P.delta + P.margin,
+                None if l0 is None else l0[ci, bi],
+            )
+            c_obs[ci, bi] = c_near
+            l[ci, bi] = l_near
     else:
         c_obs, l = np.zeros((C, 0)), np.zeros((C, 0, n))
     # Size bounds (4), (5) on the extreme eigenvalues of Q: ±(λ(Q) − r²) / (2r) (+ margin), ≈ ±(σ − r)
     # near the bound, with ∂λ/∂X = 2 v vᵀ X for the unit eigenvector v.
-    lam, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
+    lam = lam_Q
     sigma = np.sqrt(np.maximum(lam, 0.0))
     size_max = np.zeros(C)
     size_min = np.zeros(C)
@@ -687,25 +707,32 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
     Vz_all[N], Vzz_all[N] = Vz, Vzz
     dV1 = dV2 = 0.0
     eye_w = np.eye(nw)
+    identity = bool(np.array_equal(Az, np.eye(nz)))  # A = 0: skip the products with 𝒜_d = I
+    reg_w = reg * eye_w
     for k in range(N - 1, -1, -1):
-        VA = Vzz @ Az
-        VB = Vzz @ Bz
-        Qz = der.lz[k] + AzT @ Vz
+        G = BzT @ Vzz  # ℬᵀ V_zz
+        if identity:
+            Qz = der.lz[k] + Vz
+            Qzz = der.lzz[k] + Vzz
+            Qwz = der.lwz[k] + G
+        else:
+            Qz = der.lz[k] + AzT @ Vz
+            Qzz = der.lzz[k] + AzT @ Vzz @ Az
+            Qwz = der.lwz[k] + G @ Az
         Qw = der.lw[k] + BzT @ Vz
-        Qzz = der.lzz[k] + AzT @ VA
-        Qww = der.lww[k] + BzT @ VB
-        Qwz = der.lwz[k] + BzT @ VA
+        Qww = der.lww[k] + G @ Bz
+        H = Qww + reg_w
         try:
-            factor = cho_factor(Qww + reg * eye_w, check_finite=False)
+            np.linalg.cholesky(H)  # positive definite, or refuse the pass
         except np.linalg.LinAlgError:
             return None
-        sol = cho_solve(factor, np.column_stack([Qwz, Qw]), check_finite=False)
+        sol = np.linalg.solve(H, np.column_stack([Qwz, Qw]))
         Kk = -sol[:, :nz]
         dk = -sol[:, nz]
         K[k], d[k] = Kk, dk
         KtQww = Kk.T @ Qww
         Vz = Qz + KtQww @ dk + Kk.T @ Qw + Qwz.T @ dk
-        Vzz = Qzz + KtQww @ Kk + Kk.T @ Qwz + Qwz.T @ Kk
+        Vzz = Qzz + (KtQww + Qwz.T) @ Kk + Kk.T @ Qwz
         Vzz = 0.5 * (Vzz + Vzz.T)
         Vz_all[k], Vzz_all[k] = Vz, Vzz
         dV1 += float(dk @ Qw)
@@ -1010,7 +1037,7 @@ def _solve(
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
-    values = _values(P, z, w, None)
+    values = _values(P, z, w, None, mult.obstacle > 0)
     merit = _merit(P, values, mult)
 
     iterations = 0
@@ -1051,7 +1078,7 @@ def _solve(
             step = 1.0
             for _ in range(12):
                 z_new, w_new = _rollout(P, z, w, bw, step)
-                values_new = _values(P, z_new, w_new, values.obstacle_l)
+                values_new = _values(P, z_new, w_new, values.obstacle_l, mult.obstacle > 0)
                 merit_new = _merit(P, values_new, mult)
                 predicted = -(step * bw.dV1 + step * step * bw.dV2)
                 if values_new.oriented and merit_new <= merit - 1e-4 * predicted:
@@ -1083,7 +1110,7 @@ def _solve(
                 if np.any(keep):
                     refinements += 1
                     _add_points(P, mult, new_steps[keep], new_fractions[keep])
-                    values = _values(P, z, w, None)
+                    values = _values(P, z, w, None, mult.obstacle > 0)
                     merit = _merit(P, values, mult)
                     viol = values.violations(P)
                     previous_viol = {}
