@@ -939,13 +939,15 @@ def solve_constrained(
         Needs a target. Its obstacle weights ``γ_b`` are not used (``γ_b = 0``); its
         integrator is ignored (the method is the exact zero-order-hold problem).
     warm_start : SolveResult, optional
-        A previous result, possibly on another grid (later start, other number of steps)
-        and for other obstacles: its policy is rolled out from the new initial state for
-        the initial controls, and its multipliers (obstacles matched by name) are mapped
-        by time.
+        A previous result (of either method), possibly on another grid (later start, other
+        number of steps) and for other obstacles: its policy is rolled out from the new
+        initial state for the initial controls; a constrained result also hands over its
+        multipliers (mapped by time, rescaled to the new point spacing, obstacles matched by
+        name, new ones at zero), its penalties (capped at ``warm_penalty_max``) and the check
+        points its refinement added.
     initial_controls : (u, U), optional
         Initial controls, shapes ``(N, m)`` and ``(N, m, n)`` (ignored with ``warm_start``).
-        The default is zero, whose first iLQR step is the unconstrained optimum.
+        The default is the unconstrained optimum (one exact DP step from zero controls).
     **options
         Fields of :class:`ConstrainedOptions`.
 
@@ -959,7 +961,20 @@ def solve_constrained(
         ``"penalties"``, ``"gains"`` ``(N, m + mn, n + n²)``, ``"value_gradient"`` ``(N + 1, n + n²)``,
         ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
         tightened violations per kind at the check points), ``"outer_iterations"``,
-        ``"warm_started"``, ``"substeps"``, ``"margin"``, ``"history"``.
+        ``"warm_started"``, ``"substeps"``, ``"margin"``, ``"target_enforced"``,
+        ``"extra_check_points"``, ``"history"`` (one entry per outer iteration) and, when the
+        target set could not be met and the plan without it is returned, ``"first_attempt"``.
+        ``"multipliers"`` maps each constraint kind of :data:`KINDS` present to its
+        multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
+        ``(points,)``, ``control_u``/``control_U`` ``(N,)``, targets scalars), with
+        ``"check_times"`` ``(points,)``, ``"step_times"``, ``"obstacle_names"``,
+        ``"base_points"`` and ``"penalties"``.
+
+    Notes
+    -----
+    When the target set cannot be met together with (3)–(6), the solve is repeated with the
+    target only in the cost; if that plan meets (3)–(6) it is returned (not certified, since
+    the target is missed) and the message says the target set was not reachable.
 
     Raises
     ------
