@@ -591,10 +591,13 @@ def _ascend_3d(
         r1 = rx * tx + ry * ty + rz * tz
         r2 = rx * wx + ry * wy + rz * wz
         det = h11 * h22 - h12 * h12
-        xi1 = -(h22 * r1 - h12 * r2) / det
-        xi2 = -(h11 * r2 - h12 * r1) / det
-        slope = xi1 * r1 + xi2 * r2
-        if not slope > 0.0:  # guards NaN and rounding
+        if det > 0.0:  # negative definite after the shift, unless it underflowed (coincident centres)
+            xi1 = -(h22 * r1 - h12 * r2) / det
+            xi2 = -(h11 * r2 - h12 * r1) / det
+            slope = xi1 * r1 + xi2 * r2
+        else:
+            slope = 0.0
+        if not slope > 0.0:  # guards NaN, rounding and a singular model: a gradient step
             xi1, xi2, slope = r1 / scale, r2 / scale, rn * rn / scale
         step = math.hypot(xi1, xi2)
         if step > _MAX_STEP:
