@@ -60,6 +60,9 @@ IPOPT_STRATEGIES = ("monotone", "adaptive")
 #: Check-point refinement rounds for IPOPT (as the project refines its own; 0 switches it off).
 REFINE_ROUNDS = 3
 
+#: IPOPT solves slower than this (seconds) are not refined (bench budget; the table says so).
+REFINE_MAX_S = 30.0
+
 #: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
 SLOW_SOLVE_S = 5.0
 
@@ -274,10 +277,20 @@ def _ipopt_runs(
             return ipb.build_constrained(scenario, extra_points=extra, options=options)
 
         start = (guess.q, guess.X, guess.u, guess.U)
-        runs = [ipb.solve_refined(build, problem, start, rounds=REFINE_ROUNDS if refine else 0)]
+        runs = [
+            ipb.solve_refined(
+                build, problem, start, rounds=REFINE_ROUNDS if refine else 0, max_first_solve_s=REFINE_MAX_S
+            )
+        ]
         if runs[0][0].ipopt_time_s < SLOW_SOLVE_S:
             runs += [
-                ipb.solve_refined(build, problem, start, rounds=REFINE_ROUNDS if refine else 0)
+                ipb.solve_refined(
+                    build,
+                    problem,
+                    start,
+                    rounds=REFINE_ROUNDS if refine else 0,
+                    max_first_solve_s=REFINE_MAX_S,
+                )
                 for _ in range(repeats - 1)
             ]
         r, info = runs[-1]

@@ -716,7 +716,12 @@ def _certificate_point(scenario: Any, result: IpoptResult) -> list[tuple[int, fl
 
 
 def solve_refined(
-    build: Any, problem: IpoptProblem, guess: tuple[Any, Any, Any, Any], *, rounds: int = 3
+    build: Any,
+    problem: IpoptProblem,
+    guess: tuple[Any, Any, Any, Any],
+    *,
+    rounds: int = 3,
+    max_first_solve_s: float | None = None,
 ) -> tuple[IpoptResult, dict[str, Any]]:
     """IPOPT with the project's kind of check-point refinement (MATH §6, "between samples").
 
@@ -725,6 +730,8 @@ def solve_refined(
     step and solve again from the last solution, at most ``rounds`` times. The times
     returned are the sums over the solves (rebuilding the NLP is not counted, like
     the first build). ``build(extra_points)`` must return the problem with those points.
+    With ``max_first_solve_s``, a first solve slower than that is not refined (and the
+    info says so), to bound the benchmark's run time.
     """
     q, X, u, U = guess
     extra: tuple[tuple[int, float], ...] = problem.extra_points
@@ -732,6 +739,7 @@ def solve_refined(
     iterations = 0
     rebuild_s = 0.0
     added: list[int] = []
+    skipped = ""
     result = None
     for round_ in range(rounds + 1):
         result = solve(problem, initial_guess_vector(problem, q, X, u, U))
@@ -739,6 +747,9 @@ def solve_refined(
         total_wall += result.wall_time_s
         iterations += result.iterations
         if not result.success or round_ == rounds:
+            break
+        if max_first_solve_s is not None and round_ == 0 and result.ipopt_time_s > max_first_solve_s:
+            skipped = f"refinement not run: the first solve took {result.ipopt_time_s:.0f} s (bench budget)"
             break
         new = [p for p in dense_violations(problem.scenario, result) if p not in extra]
         if not new:
@@ -755,7 +766,13 @@ def solve_refined(
     combined = dataclasses.replace(
         result, ipopt_time_s=total_ipopt, wall_time_s=total_wall, iterations=iterations
     )
-    return combined, {"refinement_rounds": len(added), "points_added": added, "rebuild_s": rebuild_s}
+    info = {
+        "refinement_rounds": len(added),
+        "points_added": added,
+        "rebuild_s": rebuild_s,
+        "skipped": skipped,
+    }
+    return combined, info
 
 
 def clearance_by_auxiliary_vector(
