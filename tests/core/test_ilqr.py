@@ -291,9 +291,10 @@ def test_warm_start_from_a_shifted_earlier_solution(
     cold = solve_constrained(shifted)
     assert_safe(shifted, warm)
     assert warm.details["warm_started"] and not cold.details["warm_started"]
-    # Bellman: the tail of the optimum is (nearly) optimal for the tail problem, so few iterations.
+    # Bellman: the tail of the optimum is optimal for the tail problem, with the same multipliers.
     assert warm.iterations < cold.iterations
-    assert warm.iterations <= 5
+    assert warm.iterations <= 2
+    assert "warm_start_abandoned_after" not in warm.details
     # Both are local solutions of the same problem to the solver's tolerances.
     assert abs(warm.details["objective"] - cold.details["objective"]) < 1e-3 * cold.details["objective"]
 
@@ -317,6 +318,21 @@ def test_warm_start_on_another_grid_with_a_moved_and_an_added_obstacle(
     warm = solve_constrained(sc, warm_start=paper_result)
     assert_safe(sc, warm)
     assert warm.trajectory.steps == 50 and abs(warm.trajectory.t[0] - tr.t[k]) < 1e-12
+
+
+def test_warm_start_of_a_moving_obstacle_scenario_shifted_in_time() -> None:
+    sc = scenario("moving_obstacle")
+    first = solve_constrained(sc)
+    k = 25
+    t_k = float(sc.times[k])
+    # The obstacles of the later problem: where they are at t_k, moving on at the same velocity.
+    obstacles = tuple(dataclasses.replace(ob, center=ob.center_at(t_k, sc.t0)) for ob in sc.obstacles)
+    tr = first.trajectory
+    later = sc.replace(t0=t_k, steps=sc.steps - k, q0=tr.q[k], X0=tr.X[k], obstacles=obstacles)
+    warm = solve_constrained(later, warm_start=first)
+    assert_safe(later, warm)
+    assert warm.iterations <= 2
+    assert np.allclose(warm.trajectory.q, tr.q[k:], atol=1e-5)
 
 
 def test_warm_start_from_a_paper_result(paper_scenario: Scenario) -> None:

@@ -89,6 +89,11 @@ class ConstrainedOptions:
         Multiplier updates at most.
     max_iterations : int
         iLQR iterations (backward passes) at most, over all outer iterations.
+    max_inner : int
+        iLQR iterations at most per outer iteration (then the multipliers are updated).
+    warm_iterations : int
+        Budget of a warm-started solve; if it has not converged by then, a cold solve follows
+        (``details["warm_start_abandoned_after"]`` says so).
     penalty_initial, penalty_scaling, penalty_max : float
         ``ρ`` at the start, its growth factor ``φ`` and its cap.
     inner_tolerance : float
@@ -99,8 +104,9 @@ class ConstrainedOptions:
         Take the multipliers, penalties and added check points over from a warm start (else
         only its policy, for the initial controls).
     warm_penalty_max : float
-        Cap on the penalties taken over from a warm start (new or moved obstacles start better
-        conditioned; the multipliers carry the information).
+        Cap on the penalties taken over from a warm start. The full penalties keep a shifted
+        problem at its (Bellman) optimum in one iteration; a lower cap would let the inner
+        solve wander off it, since the augmented Lagrangian is only locally convex for large ρ.
     certify_result : bool
         Run :func:`.certificate.certify` on the result.
     """
@@ -111,12 +117,14 @@ class ConstrainedOptions:
     enforce_target: bool = True
     max_outer: int = 25
     max_iterations: int = 400
+    max_inner: int = 30
+    warm_iterations: int = 15
     penalty_initial: float = 10.0
     penalty_scaling: float = 10.0
     penalty_max: float = 1e6
     inner_tolerance: float = 1e-9
     max_refinements: int = 6
-    warm_penalty_max: float = 100.0
+    warm_penalty_max: float = 1e6
     warm_multipliers: bool = True
     certify_result: bool = True
 
@@ -812,7 +820,8 @@ class FeedbackPolicy:
             hold = self.w_hold if self.w_hold is not None else np.zeros(self.w.shape[1])
             return self.z[-1], hold
         h = (self.t[-1] - self.t[0]) / N
-        k = int(min(max(math.floor((t - self.t[0]) / h), 0), N - 1))
+        # The tolerance keeps a time on the grid (up to rounding) on its own step.
+        k = int(min(max(math.floor((t - self.t[0]) / h + 1e-9), 0), N - 1))
         s = max(t - self.t[k], 0.0)
         if s == 0.0:
             return self.z[k], self.w[k]
@@ -828,7 +837,8 @@ class FeedbackPolicy:
         """``w`` at time ``t`` from state ``z = (q, vec X)``, saturated."""
         N = self.K.shape[0]
         h = (self.t[-1] - self.t[0]) / N
-        k = int(min(max(math.floor((t - self.t[0]) / h), 0), N - 1))
+        # The tolerance keeps a time on the grid (up to rounding) on its own step.
+        k = int(min(max(math.floor((t - self.t[0]) / h + 1e-9), 0), N - 1))
         z_ref, w_ref = self.nominal(t)
         w = w_ref + self.K[k] @ (z - z_ref)
         u, U = from_vector(w, self.m, self.n)
@@ -870,12 +880,15 @@ def _warm_controls(P: _Problem, previous: SolveResult) -> FloatArray:
     return w
 
 
-def _nearest(source_t: FloatArray, target_t: FloatArray) -> FloatArray:
-    idx = np.clip(np.searchsorted(source_t, target_t), 1, max(source_t.size - 1, 1))
-    left = np.clip(idx - 1, 0, source_t.size - 1)
-    right = np.clip(idx, 0, source_t.size - 1)
-    choose_right = np.abs(source_t[right] - target_t) < np.abs(source_t[left] - target_t)
-    return np.where(choose_right, right, left)
+def _nearest(source_t: FloatArray, target_t: FloatArray) -> np.ndarray:
+    """For each target time the index of the nearest source time (``source_t`` in any order)."""
+    order = np.argsort(source_t, kind="stable")
+    ordered = source_t[order]
+    idx = np.clip(np.searchsorted(ordered, target_t), 1, max(ordered.size - 1, 1))
+    left = np.clip(idx - 1, 0, ordered.size - 1)
+    right = np.clip(idx, 0, ordered.size - 1)
+    choose_right = np.abs(ordered[right] - target_t) < np.abs(ordered[left] - target_t)
+    return np.asarray(order[np.where(choose_right, right, left)])
 
 
 def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOptions) -> _Multipliers | None:
@@ -991,7 +1004,23 @@ def solve_constrained(
     if opts.substeps < 1:
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
     scenario.require_target()
-    result = _solve(scenario, opts, warm_start, initial_controls)
+    if warm_start is not None:
+        # A warm start that does not settle within a modest budget is abandoned for a cold solve.
+        budget = dataclasses.replace(opts, max_iterations=min(opts.max_iterations, opts.warm_iterations))
+        result = _solve(scenario, budget, warm_start, None)
+        if result.converged or result.certificate.certified:
+            return result
+        cold = _solve(scenario, opts, None, initial_controls)
+        details = dict(cold.details)
+        details["warm_start_abandoned_after"] = result.iterations
+        result = dataclasses.replace(
+            cold,
+            iterations=result.iterations + cold.iterations,
+            solve_time_s=result.solve_time_s + cold.solve_time_s,
+            details=details,
+        )
+    else:
+        result = _solve(scenario, opts, None, initial_controls)
     if result.converged or result.certificate.certified or not opts.enforce_target:
         return result
     # Not met with the target set as a constraint: the target may be unreachable under (3)–(6).
@@ -1012,10 +1041,16 @@ def solve_constrained(
         "max_violation_solver": result.details["max_violation_solver"],
         "message": result.message,
     }
-    message = (
-        f"target set not reachable under (3)-(6) (with it as a constraint, {worst[0]} stayed at "
-        f"{worst[1]:.3g}); plan without it: {safe.message}"
-    )
+    if safe.certificate.reached_target:
+        message = (
+            f"{safe.message} (with the target set in the cost only: as a constraint, {worst[0]} "
+            f"stalled at {worst[1]:.3g})"
+        )
+    else:
+        message = (
+            f"target set not reachable under (3)-(6) (with it as a constraint, {worst[0]} stayed at "
+            f"{worst[1]:.3g}); plan without it: {safe.message}"
+        )
     return dataclasses.replace(
         safe,
         iterations=result.iterations + safe.iterations,
@@ -1077,7 +1112,11 @@ def _solve(
             inner_tol = max(opts.inner_tolerance, 1e-6)
         else:
             inner_tol = opts.inner_tolerance
+        inner_start = iterations
         while iterations < opts.max_iterations:
+            if iterations - inner_start >= opts.max_inner:
+                inner_ok = True  # slow progress with these multipliers: update them instead
+                break
             der = _derivatives(P, z, w, values, mult)
             bw = _backward(P, der, reg)
             while bw is None:
