@@ -209,10 +209,26 @@ def _kron_eye(n: int, M: FloatArray) -> FloatArray:
     return np.asarray(np.kron(np.eye(n), M), dtype=np.float64)
 
 
+_DISCRETE_CACHE: dict[tuple[bytes, bytes, tuple[int, int], float], tuple[FloatArray, FloatArray]] = {}
+
+
+def _discrete(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
+    """:func:`.dynamics.discretize`, in closed form for ``A = 0`` and cached otherwise (replans reuse it)."""
+    if not np.any(A):
+        return np.eye(A.shape[0]), h * B
+    key = (A.tobytes(), B.tobytes(), B.shape, float(h))
+    if key not in _DISCRETE_CACHE:
+        if len(_DISCRETE_CACHE) > 4096:
+            _DISCRETE_CACHE.clear()
+        _DISCRETE_CACHE[key] = discretize(A, B, h)
+    A_d, B_d = _DISCRETE_CACHE[key]
+    return A_d.copy(), B_d.copy()
+
+
 def _problem(scenario: Scenario, options: ConstrainedOptions) -> _Problem:
     target = scenario.require_target()
     n, m, N, S, h = scenario.n, scenario.m, scenario.steps, options.substeps, scenario.h
-    A_d, B_d = discretize(scenario.A, scenario.B, h)
+    A_d, B_d = _discrete(scenario.A, scenario.B, h)
     nz, nw = n + n * n, m + m * n
     Az = np.zeros((nz, nz))
     Bz = np.zeros((nz, nw))
@@ -227,7 +243,7 @@ def _problem(scenario: Scenario, options: ConstrainedOptions) -> _Problem:
         if j == 0:
             A_s[j], B_s[j] = np.eye(n), np.zeros((n, m))
         else:
-            A_s[j], B_s[j] = discretize(scenario.A, scenario.B, h * j / S)
+            A_s[j], B_s[j] = _discrete(scenario.A, scenario.B, h * j / S)
         T[j, :n, :n] = A_s[j]
         T[j, n:nz, n:nz] = _kron_eye(n, A_s[j])
         T[j, :n, nz : nz + m] = B_s[j]
@@ -306,12 +322,8 @@ def _intra_step_maps(P: _Problem, fractions: FloatArray) -> tuple[FloatArray, Fl
     E = fractions.size
     A_e = np.empty((E, n, n))
     B_e = np.empty((E, n, m))
-    zero_A = not np.any(sc.A)
     for i, frac in enumerate(fractions):
-        if zero_A:
-            A_e[i], B_e[i] = np.eye(n), frac * P.h * sc.B
-        else:
-            A_e[i], B_e[i] = discretize(sc.A, sc.B, frac * P.h)
+        A_e[i], B_e[i] = _discrete(sc.A, sc.B, frac * P.h)
     T = np.zeros((E, nz, nz + nw))
     T[:, :n, :n] = A_e
     T[:, :n, nz : nz + m] = B_e
