@@ -111,7 +111,6 @@ def independent_violations(sc: Scenario, result: SolveResult, fine: int = 32) ->
 def assert_safe(sc: Scenario, result: SolveResult) -> None:
     """Certified, and the independent re-evaluation agrees: (3)–(6) within the tolerance, target reached."""
     assert result.certificate.certified, result.message
-    assert result.converged
     check = independent_violations(sc, result)
     for key in CONSTRAINT_KEYS:
         assert check[key] <= TOL, (key, check[key])
@@ -155,7 +154,9 @@ def test_paper_scenario_is_certified_and_checks_out_independently(
     # The unconstrained optimum crosses the obstacle, so the clearance constraint is active.
     free = solve_paper(without_obstacle_weights(paper_scenario), certify_result=False)
     assert independent_violations(paper_scenario, free, fine=4)["obstacle"] > 0.1
-    assert abs(paper_result.certificate.min_clearance - paper_scenario.constraints.delta) < 1e-5
+    # Active: the clearance sits at δ plus the solver's safety margin (10 × tolerance by default).
+    margin = paper_result.details["margin"]
+    assert 0.0 <= paper_result.certificate.min_clearance - paper_scenario.constraints.delta < 2 * margin
     # Optimality: the price of the detour over the unconstrained optimum is positive.
     assert paper_result.details["objective"] > free.cost
 
@@ -206,7 +207,7 @@ def test_three_dimensions_with_a_rectangular_B() -> None:
 
 @settings(max_examples=4, deadline=None, derandomize=True, phases=[Phase.explicit, Phase.generate])
 @given(
-    offset=st.floats(0.05, 0.25),
+    offset=st.floats(0.0, 0.25),
     side=st.sampled_from([-1.0, 1.0]),
     target_y=st.floats(-0.8, 0.8),
     a=st.floats(0.15, 0.35),
@@ -218,8 +219,7 @@ def test_random_feasible_scenarios_satisfy_every_constraint(
 ) -> None:
     """An obstacle near the middle of the straight path, in open space, with loose bounds: always feasible.
 
-    The obstacle is off the straight line by at least 0.05 (a perfectly symmetric obstacle on the
-    line is a tie the method does not break reliably; see the report of the constrained method).
+    Offset 0 puts the obstacle on the straight line: a tie between passing left and right.
     """
     R = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
     start, goal = np.array([0.0, 0.0]), np.array([3.0, target_y])

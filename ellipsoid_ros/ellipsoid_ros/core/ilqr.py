@@ -12,9 +12,10 @@ Problem: minimise ``J_h`` of MATH §5b with ``γ_b = 0`` over the zero-order-hol
   and its gradient at those points are exact), and at ``t1``,
 - the target set ``‖q_N − q_T‖ ≤ ε_q``, ``‖Q_N − Q_T‖_F ≤ ε_Q`` (on by default).
 
-Every inequality is tightened by ``margin`` (default: the tolerance); the solver stops when the
-tightened violation is below ``0.9 margin`` (or half the tolerance if that is larger), so with
-the default the original constraints hold with ``0.1 × tolerance`` to spare at every check point.
+Every inequality is tightened by ``margin`` (default: ten times the tolerance, 1e-5 length
+units); the solver stops when the tightened violation is below ``0.9 margin`` (or half the
+tolerance if that is larger), so the original constraints hold with ``0.1 margin`` to spare at
+every check point, and a solve that stalls a little short of its own test is still safe.
 
 Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` and penalty
 increases ``ρ ← φ ρ`` where a violation did not fall enough; an inner iLQR loop on ALTRO's
@@ -30,6 +31,13 @@ with ``γ_b = 0`` and ``zoh``.
 
 Size bounds act on the extreme eigenvalues of ``Q`` (``∂λ/∂X = 2 v vᵀ X``), the clearance
 on the exact signed distance of MATH §3 (:func:`.constraints.obstacle_constraint`).
+
+Known limits: near the solution, with large penalties, the Gauss–Newton model misses the
+curvature of the clearance in the container's attitude and the line search can stall a few
+times the tolerance short; the certificate then says "not certified" (it is the judge, the
+solver's own ``converged`` flag only reports its stopping test). An obstacle exactly on the
+unconstrained path is a left/right tie, broken by a small deterministic nudge of the initial
+guess (:func:`_break_symmetry`).
 
 The result's policy is the affine feedback ``w = w_k + K_k (z − z̄(t))`` around the nominal,
 the gains of the last backward pass (the local quadratic model of the value function).
@@ -82,7 +90,7 @@ class ConstrainedOptions:
         Constraint points per step for (4)–(6) (``t_k + j h / substeps``); the certificate
         checks the same points.
     margin : float or None
-        Tightening of every inequality; ``None`` means ``tolerance``.
+        Tightening of every inequality; ``None`` means ``10 × tolerance``.
     enforce_target : bool
         Treat the target set ``M`` as a constraint (otherwise only the terminal cost pulls).
     max_outer : int
@@ -289,7 +297,7 @@ def _problem(scenario: Scenario, options: ConstrainedOptions) -> _Problem:
         q_b=q_b,
         Q_b=Q_b,
         z0=to_vector(scenario.q0, scenario.X0),
-        margin=options.tolerance if options.margin is None else options.margin,
+        margin=10.0 * options.tolerance if options.margin is None else options.margin,
         kinds=tuple(kinds),
         enforce_target=options.enforce_target,
         mu=c.mu,
@@ -1082,8 +1090,8 @@ def _solve(
     start = time.perf_counter()
     P = _problem(scenario, opts)
     tol = opts.tolerance
-    # Accepted tightened violation: with the default margin = tolerance, the original constraints
-    # then hold with 0.1 × tolerance to spare at every check point.
+    # Accepted tightened violation: the original constraints then hold with 0.1 × margin to spare
+    # at every check point.
     accept = max(0.9 * P.margin, 0.5 * tol)
 
     mult: _Multipliers | None = None
@@ -1095,7 +1103,7 @@ def _solve(
         U0 = np.asarray(initial_controls[1], dtype=np.float64).reshape(P.N, P.m, P.n)
         w = to_vector(u0, U0)
     else:
-        w = _unconstrained_controls(P)
+        w = _break_symmetry(P, _unconstrained_controls(P))
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
@@ -1208,6 +1216,43 @@ def _solve(
 
 def _hessian_scale(der: _Derivatives) -> float:
     return float(np.max(np.abs(der.lww[:, np.arange(der.lww.shape[1]), np.arange(der.lww.shape[1])])))
+
+
+def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
+    """Nudge an initial guess that runs into an obstacle sideways by about 1 % of the length scale.
+
+    The nudge goes away from the obstacle of the deepest penetration (to the side the path is
+    already off to), and to a fixed side when the path runs exactly through its centre.
+
+    An obstacle centred on the unconstrained path is a tie (pass left or right); the clearance
+    gradient is then symmetric and the solver would squash the container instead of choosing a
+    side. A small lateral bump of the path (orthogonal to the overall displacement, the same
+    every time) breaks the tie; the first iLQR step removes it wherever no constraint is active.
+    """
+    if not P.nb:
+        return w
+    z = _simulate(P, w)
+    values = _values(P, z, w, None)
+    if float(np.max(values.obstacle[1:], initial=-np.inf)) <= 0.0:
+        return w
+    n, m = P.n, P.m
+    move = P.q_T - P.scenario.q0
+    scale = max(float(np.linalg.norm(move)), float(np.sqrt(np.max(np.linalg.eigvalsh(P.Q_b)))))
+    axis = np.eye(n)[int(np.argmin(np.abs(move)))]
+    side = axis - (axis @ move) / max(float(move @ move), 1e-300) * move
+    side /= max(float(np.linalg.norm(side)), 1e-300)
+    # Away from the obstacle at the deepest penetration (the side it is already off to).
+    c, b = np.unravel_index(int(np.argmax(values.obstacle[1:])), values.obstacle[1:].shape)
+    if float(side @ (values.qc[c + 1] - P.q_b[c + 1, b])) < 0.0:
+        side = -side
+    # A velocity +v then −v gives a bump of height v T / 2 at mid-horizon; reach it through B.
+    T = P.t[-1] - P.t[0]
+    velocity = 0.02 * scale / T * side
+    u_side = np.linalg.lstsq(P.scenario.B, velocity, rcond=None)[0]
+    sign = np.where(np.arange(P.N) < P.N // 2, 1.0, -1.0)
+    out = w.copy()
+    out[:, :m] += sign[:, None] * u_side[None, :]
+    return out
 
 
 def _unconstrained_controls(P: _Problem) -> FloatArray:
