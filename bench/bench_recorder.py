@@ -22,7 +22,6 @@ Prints a markdown table and writes ``bench/results/recorder.json``.
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import os
 import platform
@@ -33,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import IO, Any
+
+from ellipsoid_ros.ros.domain import DOMAIN_IDS, lock_free_domain
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = REPO / ".venv" / "bin" / "python"
@@ -108,15 +109,10 @@ def publisher_main(rate: float, duration: float, wait: float, keep_all: bool) ->
 
 
 def free_domain() -> tuple[int, IO[str]]:
-    for domain_id in range(100, 0, -1):
-        handle = open(f"/tmp/ellipsoid_ros_domain_{domain_id}.lock", "a+")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return domain_id, handle
-    raise SystemExit("no free ROS_DOMAIN_ID")
+    try:
+        return lock_free_domain(reversed(DOMAIN_IDS))
+    except RuntimeError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def proc_sample(pid: int) -> tuple[float, float]:

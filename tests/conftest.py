@@ -9,7 +9,6 @@ host, so every subprocess and every in-test probe inherits it.
 
 from __future__ import annotations
 
-import fcntl
 import os
 import sys
 from pathlib import Path
@@ -21,30 +20,21 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))  # so tests import `tests.support`
 
+from ellipsoid_ros.ros.domain import lock_free_domain  # noqa: E402
 from tests.support.nodes import probe, start_node  # noqa: E402  (fixtures for every test module)
 
 __all__ = ["probe", "start_node"]
 
-DOMAIN_IDS = range(1, 101)
 _domain_lock: IO[str] | None = None
 
 
 def _allocate_domain() -> int:
     global _domain_lock
-    for domain_id in DOMAIN_IDS:
-        handle = open(f"/tmp/ellipsoid_ros_domain_{domain_id}.lock", "a+")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"{os.getpid()}\n")
-        handle.flush()
-        _domain_lock = handle
-        return domain_id
-    raise pytest.UsageError(f"no free ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1}")
+    try:
+        domain_id, _domain_lock = lock_free_domain()
+    except RuntimeError as exc:
+        raise pytest.UsageError(str(exc)) from None
+    return domain_id
 
 
 def pytest_configure(config: pytest.Config) -> None:

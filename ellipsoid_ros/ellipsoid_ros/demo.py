@@ -16,7 +16,6 @@ on what they receive too.
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import signal
@@ -35,6 +34,7 @@ import numpy as np
 from .core.ellipsoid import configuration_from_shape, signed_distance
 from .core.errors import ScenarioError
 from .core.scenario import Scenario, load_scenario
+from .ros.domain import DOMAIN_IDS, lock_free_domain
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -153,16 +153,8 @@ class _Process:
 
 
 def _free_domain() -> tuple[int, IO[str]]:
-    """A ROS domain id no other demo or test session holds (the lock files of ``tests/conftest.py``)."""
-    for domain_id in range(101, 200):
-        handle = open(f"/tmp/ellipsoid_ros_domain_{domain_id}.lock", "a+")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return domain_id, handle
-    raise RuntimeError("no free ROS_DOMAIN_ID in 101..199")
+    """A ROS domain id no other demo or test session holds, taken from the top of the shared pool."""
+    return lock_free_domain(reversed(DOMAIN_IDS))
 
 
 # ----------------------------------------------------------------------------- what was seen

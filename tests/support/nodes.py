@@ -376,3 +376,15 @@ def probe() -> Iterator[Probe]:
         yield p
     finally:
         p.close()
+
+
+def planner_status(probe: Probe) -> dict[str, str]:
+    """The key/values of the planner's latest diagnostics status, ``{}`` before the first.
+
+    The probe must have subscribed to ``diagnostics``.
+    """
+    for received in reversed(probe.received.get("diagnostics", [])):
+        for status in received.msg.status:
+            if status.name.endswith(": planner"):
+                return {kv.key: kv.value for kv in status.values}
+    return {}

@@ -15,17 +15,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from visualization_msgs.msg import MarkerArray
 
 from ellipsoid_ros.ros import conversions as conv
-from tests.support.nodes import REPO_ROOT
+from tests.support.nodes import REPO_ROOT, planner_status
 
 pytestmark = pytest.mark.system
-
-
-def _planner_status(probe: Any) -> dict[str, str]:
-    for received in reversed(probe.received.get("diagnostics", [])):
-        for status in received.msg.status:
-            if status.name.endswith(": planner"):
-                return {kv.key: kv.value for kv in status.values}
-    return {}
 
 
 def test_example_obstacle_reaches_the_planner(tmp_path: Path, start_node: Any, probe: Any) -> None:
@@ -45,7 +37,7 @@ def test_example_obstacle_reaches_the_planner(tmp_path: Path, start_node: Any, p
     )
     try:
         start_node("planner", "config/planner.yaml", {"scenario": str(path), "start_wait": 10.0})
-        probe.wait_for(lambda: _planner_status(probe).get("obstacles") == "1", 30.0, "the example's obstacle")
+        probe.wait_for(lambda: planner_status(probe).get("obstacles") == "1", 30.0, "the example's obstacle")
 
         def drawn() -> list[Any]:
             return [m for r in markers[-1:] for m in r.msg.markers if m.ns == "obstacles"]

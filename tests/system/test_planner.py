@@ -28,6 +28,7 @@ from ellipsoid_ros.core.manoeuvre import in_target_set
 from ellipsoid_ros.core.scenario import load_scenario
 from ellipsoid_ros.core.solve import solve
 from ellipsoid_ros.ros import conversions as conv
+from tests.support.nodes import planner_status
 
 pytestmark = pytest.mark.system
 
@@ -68,15 +69,6 @@ def obstacle_array(*obstacles: tuple[list[float], list[list[float]]], frame_id: 
         markers.append(conv.marker_from_ellipsoid(np.array(center), np.array(Q), ns="test", id=i,
                                                   frame_id=frame_id))  # fmt: skip
     return MarkerArray(markers=markers)
-
-
-def planner_status(probe: Any) -> dict[str, str]:
-    """The key/values of the planner's latest diagnostics status ({} before the first)."""
-    for received in reversed(probe.received.get("diagnostics", [])):
-        for status in received.msg.status:
-            if status.name.endswith(": planner"):
-                return {kv.key: kv.value for kv in status.values}
-    return {}
 
 
 def decoded(setpoints: list[Any]) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
