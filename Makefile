@@ -3,19 +3,13 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
-BENCH_STAMP := $(VENV)/.bench-stamp
-SRC := ellipsoid_ros/ellipsoid_ros
 
 .PHONY: setup test lint unit system demo bench figures colcon clean
 
 setup: $(STAMP)
 
-$(STAMP): scripts/setup.sh requirements/constraints.txt requirements/runtime.txt requirements/dev.txt ellipsoid_ros/setup.py
+$(STAMP): scripts/setup.sh requirements/constraints.txt requirements/runtime.txt requirements/dev.txt requirements/bench.txt ellipsoid_ros/setup.py ellipsoid_ros/pyproject.toml
 	bash scripts/setup.sh
-	touch $@
-
-$(BENCH_STAMP): $(STAMP) requirements/bench.txt
-	bash scripts/setup.sh --bench
 	touch $@
 
 lint: $(STAMP)
@@ -36,7 +30,7 @@ system: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/ellipsoid demo --scenario config/scenarios/paper_obstacle.yaml
 
-bench: $(BENCH_STAMP)
+bench: $(STAMP)
 	$(PY) bench/run_all.py
 
 # The README's figures: the paper's two cases and the 3-D example, solved and drawn.
@@ -46,7 +40,7 @@ figures: $(STAMP)
 	done
 
 colcon: $(STAMP)
-	cd ros2_ws && ../$(VENV)/bin/colcon build 
+	cd ros2_ws && ../$(VENV)/bin/colcon build
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log
