@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -84,3 +86,39 @@ def test_installed_executable_starts(install_base: Path) -> None:
     result = _sourced(install_base, f"'{exe}' solve '{scenario}/paper_no_obstacle.yaml' --json")
     assert result.returncode == 0, result.stderr
     assert '"method": "paper"' in result.stdout.splitlines()[-1]
+
+
+def test_installed_node_starts_from_the_share_config(install_base: Path) -> None:
+    # What `ros2 run ellipsoid_ros planner --ros-args --params-file <share>/config/planner.yaml` runs.
+    prefix = install_base / "ellipsoid_ros"
+    exe = prefix / "lib" / "ellipsoid_ros" / "planner"
+    params = prefix / "share" / "ellipsoid_ros" / "config" / "planner.yaml"
+    env = {k: v for k, v in os.environ.items() if k not in {"PYTHONPATH", "AMENT_PREFIX_PATH"}}
+    process = subprocess.Popen(
+        ["sh", "-c", f". '{install_base}/setup.sh' && exec '{exe}' --ros-args --params-file '{params}'"],
+        env=env,
+        cwd=install_base.parent,  # not the repository: the scenario must come from the share folder
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout or ()), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 60.0
+    try:
+        while not any("phase: holding" in line for line in lines[:]):
+            assert process.poll() is None, "the planner exited:\n" + "".join(lines)
+            assert time.monotonic() < deadline, "no 'phase: holding' within 60 s:\n" + "".join(lines)
+            time.sleep(0.05)  # polling the reader's output, not waiting for a state
+    finally:
+        process.send_signal(2)
+        try:
+            code = process.wait(20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            code = process.wait()
+    reader.join(5.0)
+    text = "".join(lines)
+    assert "planning with method 'paper'" in text and "phase: holding" in text, text
+    assert code == 0, text
