@@ -33,11 +33,14 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/run_all.py
 
-# The README's figures: the paper's two cases and the 3-D example, solved and drawn.
+# The README's figures: the paper's two cases and the 3-D example (paper method),
+# the paper case and the gap with the constrained method.
 figures: $(STAMP)
-	for s in paper_no_obstacle paper_obstacle example_3d; do \
+	for s in paper_no_obstacle paper_obstacle example_3d gap; do \
 	  $(VENV)/bin/ellipsoid solve config/scenarios/$$s.yaml --out docs/figures/$$s || exit 1; \
 	done
+	$(VENV)/bin/ellipsoid solve config/scenarios/paper_obstacle.yaml --method constrained \
+	  --out docs/figures/paper_obstacle_constrained
 
 colcon: $(STAMP)
 	cd ros2_ws && ../$(VENV)/bin/colcon build
