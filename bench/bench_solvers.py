@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import statistics
 import sys
 import time
@@ -401,6 +402,9 @@ def constrained_cases(quick: bool = False) -> list[tuple[str, Any]]:
         ("5 obstacles", bsc.generated_obstacles(5)),
         ("20 obstacles", bsc.generated_obstacles(20)),
     ]
+    only = os.environ.get("BENCH_CASES")  # e.g. "paper,3-D": a subset, for reruns
+    if only:
+        cases = [c for c in cases if c[0] in only.split(",")]
     return cases[:3] if quick else cases
 
 

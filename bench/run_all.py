@@ -470,6 +470,11 @@ def render() -> str:
         f"- Baselines' own tests (`pytest tests/bench`, run first): "
         f"{(env.get('baseline_tests') or {}).get('summary', 'not run')}",
         "",
+    ]
+    if env.get("note"):
+        lines += [f"- **Note on this run:** {env['note']}"]
+    lines += [
+        "",
         "## Targets",
         "",
     ]
