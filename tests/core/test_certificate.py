@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from ellipsoid_ros.core.certificate import certify
+from ellipsoid_ros.core.certificate import certify, unchecked_certificate
 from ellipsoid_ros.core.dynamics import discretize
 from ellipsoid_ros.core.ellipsoid import signed_distance
 from ellipsoid_ros.core.errors import EllipsoidError
@@ -473,3 +473,17 @@ def test_trajectory_of_the_wrong_size_is_an_error() -> None:
         certify(three, trajectory)
     with pytest.raises(ValueError, match="substeps"):
         certify(s, trajectory, substeps=0)
+
+
+def test_an_unchecked_certificate_is_never_certified_and_says_why() -> None:
+    s = scenario()
+    trajectory = rollout(s, *clean_controls(s))
+    full = certify(s, trajectory)
+    unchecked = unchecked_certificate(s, trajectory, "certify_result=False")
+    assert full.certified and not unchecked.certified
+    assert unchecked.terminal_center_error == pytest.approx(full.terminal_center_error, abs=1e-12)
+    assert unchecked.reached_target == full.reached_target
+    assert all(math.isnan(unchecked.max_violation[k]) for k in CONSTRAINT_KEYS)
+    assert unchecked.failures == (
+        "certificate not computed (certify_result=False): constraints (3)-(6) unchecked",
+    )

@@ -490,6 +490,26 @@ def certify(
     )
 
 
+def unchecked_certificate(scenario: Scenario, trajectory: Trajectory, reason: str) -> Certificate:
+    """A certificate that checks only the terminal state, never certified (``certify_result=False``).
+
+    ``reason`` says why (3)–(6) were not checked; it goes into ``failures``.
+    """
+    target = scenario.require_target()
+    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
+    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
+    return Certificate(
+        certified=False,
+        reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),
+        terminal_center_error=e_q,
+        terminal_configuration_error=e_Q,
+        min_clearance=math.nan,
+        max_violation=dict.fromkeys(CONSTRAINT_KEYS, math.nan),
+        tolerance=math.nan,
+        failures=(f"certificate not computed ({reason}): constraints (3)-(6) unchecked",),
+    )
+
+
 def _terminal(scenario: Scenario, trajectory: Trajectory, failures: list[str]) -> tuple[float, float, bool]:
     """Terminal errors ``‖q_N − q_T‖``, ``‖Q_N − Q_T‖_F`` and membership of ``M`` (MATH §3)."""
     target = scenario.target

@@ -54,11 +54,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .certificate import certify, unchecked_certificate
 from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
 from .cost import sampled_cost
 from .dynamics import discretize
 from .errors import ScenarioError
-from .results import CONSTRAINT_KEYS, Certificate, Policy, SolveResult, Trajectory
+from .results import Certificate, Policy, SolveResult, Trajectory
 from .scenario import Scenario
 from .validation import FloatArray
 
@@ -1488,22 +1489,5 @@ def _result(
 
 def _certificate(scenario: Scenario, trajectory: Trajectory, opts: ConstrainedOptions) -> Certificate:
     if opts.certify_result:
-        try:
-            from .certificate import certify
-        except ImportError:  # pragma: no cover - until the certificate module lands
-            pass
-        else:
-            return certify(scenario, trajectory, tolerance=opts.tolerance, substeps=opts.substeps)
-    target = scenario.require_target()
-    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
-    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
-    return Certificate(
-        certified=False,
-        reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),
-        terminal_center_error=e_q,
-        terminal_configuration_error=e_Q,
-        min_clearance=math.nan,
-        max_violation=dict.fromkeys(CONSTRAINT_KEYS, math.nan),
-        tolerance=math.nan,
-        failures=("certificate not computed: constraints (3)-(6) unchecked",),
-    )
+        return certify(scenario, trajectory, tolerance=opts.tolerance, substeps=opts.substeps)
+    return unchecked_certificate(scenario, trajectory, "certify_result=False")

@@ -43,10 +43,11 @@ from typing import Any
 
 import numpy as np
 
+from .certificate import certify, unchecked_certificate
 from .cost import sampled_cost
 from .dynamics import discretize, vectorized_system
 from .errors import CoarseStepWarning, NoSolutionError
-from .results import CONSTRAINT_KEYS, Certificate, SolveResult, Trajectory
+from .results import SolveResult, Trajectory
 from .scenario import Scenario
 from .validation import FloatArray
 
@@ -986,11 +987,9 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True, zoh_scheme: 
     value = solution.value(0, scenario.q0, scenario.X0)
     elapsed = time.perf_counter() - start
     if certify_result:
-        from .certificate import certify
-
         certificate = certify(scenario, trajectory)
     else:
-        certificate = _uncertified(scenario, trajectory)
+        certificate = unchecked_certificate(scenario, trajectory, "certify_result=False")
     message = f"Riccati sweep ({sw.integrator}), {data.N} steps"
     if not certificate.certified:
         reasons = "; ".join(certificate.failures[:3])
@@ -1014,23 +1013,6 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True, zoh_scheme: 
         solve_time_s=elapsed,
         message=message,
         details=details,
-    )
-
-
-def _uncertified(scenario: Scenario, trajectory: Trajectory) -> Certificate:
-    """A placeholder certificate (``certify_result=False``): terminal errors only, nothing checked."""
-    target = scenario.require_target()
-    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
-    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
-    return Certificate(
-        certified=False,
-        reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),
-        terminal_center_error=e_q,
-        terminal_configuration_error=e_Q,
-        min_clearance=math.nan,
-        max_violation=dict.fromkeys(CONSTRAINT_KEYS, math.nan),
-        tolerance=math.nan,
-        failures=("certificate not computed (certify_result=False): constraints (3)-(6) unchecked",),
     )
 
 
