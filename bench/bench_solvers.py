@@ -393,6 +393,10 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     return case
 
 
+#: Cases of the constrained bench run from a cold start only (see :func:`bench_constrained`).
+COLD_ONLY = ("20 obstacles",)
+
+
 def constrained_cases(quick: bool = False) -> list[tuple[str, Any]]:
     """The scenarios of the constrained bench, in table order (``quick``: the first three)."""
     cases = [
@@ -412,8 +416,11 @@ def bench_constrained(repeats: int = 3, quick: bool = False) -> dict[str, Any]:
     """Constrained method vs IPOPT, cold and warm, on every case of :func:`constrained_cases`."""
     cases = []
     for name, scenario in constrained_cases(quick):
+        # 20 obstacles: cold only. Its warm starts (IPOPT past 30 min with refinement) would
+        # take the bench far over its budget; the table says the case is cold only.
+        perturb = name not in COLD_ONLY
         try:
-            cases.append(_constrained_case(name, scenario, repeats))
+            cases.append(_constrained_case(name, scenario, repeats, perturb=perturb))
         except Exception as exc:
             cases.append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
             traceback.print_exc()

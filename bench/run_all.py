@@ -355,6 +355,8 @@ def _constrained_section(data: Any) -> list[str]:
             lines.append(_constrained_row(case["name"], f"warm: {entry['perturbation']}", entry))
         if case.get("warm_skipped"):
             lines.append(f"| {case['name']} | warm: obstacle added | not run: {case['warm_skipped']} |")
+        if not case.get("warm") and not case.get("warm_skipped"):
+            lines.append(f"| {case['name']} | warm | not run: cold only (`make bench` time budget) |")
     diffs = [c.get("initial_guess_vs_project") for c in data["cases"] if "error" not in c]
     known = [d for d in diffs if d is not None]
     same = (
