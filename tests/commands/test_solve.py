@@ -156,3 +156,20 @@ def test_command_line_has_no_traceback_on_bad_input(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert "dynamics.B" in result.stderr
+
+
+def test_plot_of_a_solve_folder_draws_its_obstacles_and_target(tmp_path: Path) -> None:
+    from ellipsoid_ros.io.commands import _solve_output, run_plot
+
+    out = tmp_path / "out"
+    assert run_solve(str(SCENARIOS / "paper_obstacle.yaml"), out=str(out)) == 0
+    assert (out / "scenario.yaml").read_text(encoding="utf-8") == (
+        SCENARIOS / "paper_obstacle.yaml"
+    ).read_text(encoding="utf-8")
+    run = _solve_output(out)
+    assert run is not None and run.target is not None
+    np.testing.assert_allclose(run.target[0], [4.0, 4.0])
+    assert [o.name for o in run.obstacles] == ["rock"]
+    np.testing.assert_allclose(run.obstacles[0].centers, np.tile([2.0, 2.6], (101, 1)))
+    assert run_plot(str(out), out=str(tmp_path / "figures")) == 0
+    assert (tmp_path / "figures" / "terminal.png").stat().st_size > 10_000

@@ -8,6 +8,7 @@ at the ``N`` controls (the seed's supplementary tables S1–S4).
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -50,8 +51,10 @@ def run_solve(
     if out is not None:
         folder = Path(out)
         written = write_outputs(folder, scenario, result)
+        # The scenario beside its tables, so `ellipsoid plot` draws the obstacles and the target too.
+        shutil.copyfile(scenario_path, folder / "scenario.yaml")
         (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {len(written) + 1} files to {folder}")
+        print(f"wrote {len(written) + 2} files to {folder}")
     if as_json:
         print(json.dumps(summary))
     return EXIT_OK

@@ -14,8 +14,10 @@ from typing import TextIO
 
 import numpy as np
 
-from ..core.errors import EllipsoidError, RecordingError
+from ..core.errors import EllipsoidError, RecordingError, ScenarioError
+from ..core.scenario import load_scenario
 from .bag import BagReader, resolve_mcap
+from .figures import ObstacleTrack
 from .reindex import reindex
 from .summary import (
     DEFAULT_TOLERANCE_CENTER,
@@ -141,7 +143,21 @@ def _solve_output(folder: Path) -> RunData | None:
     n = qt.shape[1] - 1
     if n < 1 or Qt.shape != (qt.shape[0], 1 + n * n):
         raise RecordingError(f"{folder}: q.txt and Q.txt do not fit together")
-    return RunData(n, qt[:, 0], qt[:, 1:], Qt[:, 1:].reshape(-1, n, n), None, [], [], None, None)
+    t = qt[:, 0]
+    target, tracks = None, []
+    if (folder / "scenario.yaml").is_file():  # written by `ellipsoid solve --out`
+        try:
+            scenario = load_scenario(folder / "scenario.yaml")
+        except ScenarioError as exc:
+            raise RecordingError(f"{folder}: {exc}") from None
+        if scenario.dimension != n:
+            raise RecordingError(f"{folder}: scenario.yaml is {scenario.dimension}-D, the tables {n}-D")
+        if scenario.target is not None:
+            target = (scenario.target.center, scenario.target.configuration)
+        tracks = [
+            ObstacleTrack(o.name, t, o.center_at(t, scenario.t0), o.configuration) for o in scenario.obstacles
+        ]
+    return RunData(n, t, qt[:, 1:], Qt[:, 1:].reshape(-1, n, n), target, tracks, [], None, None)
 
 
 def run_plot(path: str, out: str | None = None, err: TextIO | None = None) -> int:
