@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from .certificate import certify, unchecked_certificate
 from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
@@ -64,6 +65,9 @@ from .scenario import Scenario
 from .validation import FloatArray
 
 BoolArray = NDArray[np.bool_]
+
+#: LAPACK Cholesky solve (``info > 0``: not positive definite), called once per step of the backward pass.
+_POSV = lapack.dposv
 
 __all__ = ["KINDS", "ConstrainedOptions", "FeedbackPolicy", "solve_constrained"]
 
@@ -646,28 +650,19 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         D = np.stack(duals, axis=1)  # (C, nc)
         W = np.stack(weights, axis=1)
         g_state = np.einsum("kc,kcz->kz", D, G)  # (C, nz)
+        # Gauss–Newton Hessian at the check points, plus the kept curvature in the vec-X block.
+        H_state = np.matmul(np.swapaxes(G * W[:, :, None], 1, 2), G)  # (C, nz, nz)
+        H_state[:, n:, n:] += curvature
         B0 = N * S  # base grid points on the steps; B0 is t1, then the extra points
-        # Steps: map through T_j to (z_k, w_k).
-        gs = g_state[:B0].reshape(N, S, nz)
-        gy = np.einsum("kjz,jzy->ky", gs, P.T)
-        Gy = np.einsum("kjcz,jzy->kjcy", G[:B0].reshape(N, S, -1, nz), P.T).reshape(N, -1, ny)
-        Wy = W[:B0].reshape(N, -1)
-        Hy = np.matmul(np.swapaxes(Gy * Wy[:, :, None], 1, 2), Gy)
-        if np.any(curvature):
-            # Through the check-point map: T_Xᵀ H T_X, with T_X the vec-X rows of T.
-            TX = P.T[:, n:nz, :]  # (S, n², ny)
-            Hy += np.einsum(
-                "jzy,kjzx,jxb->kyb", TX, curvature[:B0].reshape(N, S, n * n, n * n), TX, optimize=True
-            )
-            lzz[N, n:, n:] += curvature[B0]
+        # Steps: the check-point state is T_j (z_k, w_k), so the stage terms are Σ_j T_jᵀ g, Σ_j T_jᵀ H T_j.
+        T_cat = P.T.reshape(S * nz, ny)
+        gy = g_state[:B0].reshape(N, S * nz) @ T_cat
+        HT = np.matmul(H_state[:B0].reshape(N, S, nz, nz), P.T)  # (N, S, nz, ny)
+        Hy = np.matmul(T_cat.T, HT.reshape(N, S * nz, ny))
         if P.E:
             Te = P.extra_T
             ge = np.einsum("ez,ezy->ey", g_state[B0 + 1 :], Te)
-            Ge = np.einsum("ecz,ezy->ecy", G[B0 + 1 :], Te)
-            He = np.matmul(np.swapaxes(Ge * W[B0 + 1 :, :, None], 1, 2), Ge)
-            if np.any(curvature):
-                TXe = Te[:, n:nz, :]
-                He += np.einsum("ezy,ezx,exb->eyb", TXe, curvature[B0 + 1 :], TXe, optimize=True)
+            He = np.matmul(np.swapaxes(Te, 1, 2), np.matmul(H_state[B0 + 1 :], Te))
             np.add.at(gy, P.extra_k, ge)
             np.add.at(Hy, P.extra_k, He)
         lz[:N] += gy[:, :nz]
@@ -676,8 +671,7 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         lww += Hy[:, nz:, nz:]
         lwz += Hy[:, nz:, :nz]
         lz[N] += g_state[B0]
-        GN = G[B0]
-        lzz[N] += (GN * W[B0][:, None]).T @ GN
+        lzz[N] += H_state[B0]
 
     # Controls (3): curvature λ̃ I / b is PSD and kept.
     for kind, bound, sl in (("control_u", P.mu, slice(0, m)), ("control_U", P.nu, slice(m, nw))):
@@ -723,50 +717,66 @@ class _Backward:
 
 
 def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
-    """Riccati-like recursion of iLQR with regularisation ``reg`` on ``Q_ww``; None if not PD."""
+    """Riccati-like recursion of iLQR with regularisation ``reg`` on ``Q_ww``; None if not PD.
+
+    Each step works on the augmented stage matrix ``[[Q_ww, Q_wz, Q_w], [Q_zw, Q_zz, Q_z]]``
+    (``w`` first), formed with one product through ``[ℬ_d 𝒜_d]``; the gains come from one
+    Cholesky solve (LAPACK ``posv``) and the value update from one more product, using
+    ``Q_ww S + [Q_wz Q_w] = −reg S`` for ``S = [K d]``.
+    """
     N, nz, nw = P.N, P.nz, P.nw
-    Az, Bz = P.Az, P.Bz
-    AzT, BzT = Az.T, Bz.T
-    K = np.empty((N, nw, nz))
-    d = np.empty((N, nw))
-    Vz_all = np.empty((N + 1, nz))
-    Vzz_all = np.empty((N + 1, nz, nz))
-    Vz = der.lz[N]
-    Vzz = der.lzz[N]
-    Vz_all[N], Vzz_all[N] = Vz, Vzz
-    dV1 = dV2 = 0.0
-    eye_w = np.eye(nw)
-    identity = bool(np.array_equal(Az, np.eye(nz)))  # A = 0: skip the products with 𝒜_d = I
-    reg_w = reg * eye_w
+    ny = nz + nw
+    AB = np.hstack([P.Bz, P.Az])  # (nz, ny), w first
+    ABt = np.ascontiguousarray(AB.T)
+    AB1 = np.zeros((nz + 1, ny + 1))
+    AB1[:nz, :ny] = AB
+    AB1[nz, ny] = 1.0
+    L = np.empty((N, ny, ny + 1))
+    L[:, :nw, :nw] = der.lww
+    L[:, :nw, nw:ny] = der.lwz
+    L[:, :nw, ny] = der.lw
+    L[:, nw:, :nw] = np.swapaxes(der.lwz, 1, 2)
+    L[:, nw:, nw:ny] = der.lzz[:N]
+    L[:, nw:, ny] = der.lz[:N]
+    S_all = np.empty((N, nw, nz + 1))  # [K d]
+    Qw_all = np.empty((N, nw, ny + 1))  # [Q_ww Q_wz Q_w]
+    V_all = np.empty((N + 1, nz, nz + 1))  # [V_zz V_z]
+    V = np.empty((nz, nz + 1))
+    V[:, :nz] = der.lzz[N]
+    V[:, nz] = der.lz[N]
+    V_all[N] = V
+    reg_w = reg * np.eye(nw)
+    posv = _POSV
     for k in range(N - 1, -1, -1):
-        G = BzT @ Vzz  # ℬᵀ V_zz
-        if identity:
-            Qz = der.lz[k] + Vz
-            Qzz = der.lzz[k] + Vzz
-            Qwz = der.lwz[k] + G
-        else:
-            Qz = der.lz[k] + AzT @ Vz
-            Qzz = der.lzz[k] + AzT @ Vzz @ Az
-            Qwz = der.lwz[k] + G @ Az
-        Qw = der.lw[k] + BzT @ Vz
-        Qww = der.lww[k] + G @ Bz
-        H = Qww + reg_w
-        try:
-            np.linalg.cholesky(H)  # positive definite, or refuse the pass
-        except np.linalg.LinAlgError:
-            return None
-        sol = np.linalg.solve(H, np.column_stack([Qwz, Qw]))
-        Kk = -sol[:, :nz]
-        dk = -sol[:, nz]
-        K[k], d[k] = Kk, dk
-        KtQww = Kk.T @ Qww
-        Vz = Qz + KtQww @ dk + Kk.T @ Qw + Qwz.T @ dk
-        Vzz = Qzz + (KtQww + Qwz.T) @ Kk + Kk.T @ Qwz
-        Vzz = 0.5 * (Vzz + Vzz.T)
-        Vz_all[k], Vzz_all[k] = Vz, Vzz
-        dV1 += float(dk @ Qw)
-        dV2 += 0.5 * float(dk @ Qww @ dk)
-    return _Backward(K=K, d=d, Vz=Vz_all, Vzz=Vzz_all, dV1=dV1, dV2=dV2)
+        Qa = L[k] + ABt @ (V @ AB1)
+        Qw_all[k] = Qa[:nw]
+        H = Qa[:nw, :nw] + reg_w if reg else Qa[:nw, :nw]
+        _, sol, info = posv(H, Qa[:nw, nw:])
+        if info != 0:
+            return None  # Q_ww + reg I not positive definite: refuse the pass
+        S = -sol
+        S_all[k] = S
+        V = Qa[nw:, nw:] + Qa[nw:, :nw] @ S
+        if reg:
+            V -= reg * (S[:, :nz].T @ S)
+        Vzz = V[:, :nz]
+        Vzz += Vzz.T
+        Vzz *= 0.5
+        V_all[k] = V
+    K = S_all[:, :, :nz]
+    d = S_all[:, :, nz]
+    Qww = Qw_all[:, :, :nw]
+    Qw = Qw_all[:, :, ny]
+    dV1 = float(np.einsum("ki,ki->", d, Qw))
+    dV2 = 0.5 * float(np.einsum("ki,kij,kj->", d, Qww, d))
+    return _Backward(
+        K=np.ascontiguousarray(K),
+        d=np.ascontiguousarray(d),
+        Vz=np.ascontiguousarray(V_all[:, :, nz]),
+        Vzz=np.ascontiguousarray(V_all[:, :, :nz]),
+        dV1=dV1,
+        dV2=dV2,
+    )
 
 
 def _rollout(
