@@ -13,6 +13,7 @@ from ellipsoid_ros.core.constraints import (
     norm_constraint,
     obstacle_constraint,
     signed_distance_batch,
+    signed_distance_hessian,
     to_vector,
 )
 from ellipsoid_ros.core.ellipsoid import signed_distance, signed_distance_shape_gradient
@@ -175,3 +176,49 @@ def test_norm_constraint_value_and_gradient() -> None:
     c_on, _ = norm_constraint(np.array([[1.5, 0.0]]), 1.5)
     c_off, _ = norm_constraint(np.array([[1.5 + 1e-6, 0.0]]), 1.5)
     assert np.isclose(c_on[0], 0.0) and np.isclose((c_off[0] - c_on[0]) / 1e-6, 1.0, atol=1e-6)
+
+
+def test_signed_distance_hessian_matches_finite_differences_of_the_signed_distance() -> None:
+    """``∇²sd`` in ``(q, vec X)`` (envelope plus implicit function) against central differences of ``sd``.
+
+    Apart and overlapping, 2-D and 3-D; the ``q`` block is positive semidefinite (``sd`` is convex in ``q``).
+    """
+    rng = np.random.default_rng(7)
+    checked = 0
+    for n in (2, 3):
+        for apart in (True, True, False):
+            X = random_shape(rng, n)
+            Qb = random_spd(rng, n, 0.2, 0.6)
+            direction = rng.normal(size=n)
+            q = direction / np.linalg.norm(direction) * (2.5 if apart else 0.3)
+            z0 = to_vector(q, X)
+
+            def sd(z: np.ndarray, n: int = n, Qb: np.ndarray = Qb) -> float:
+                qq, XX = from_vector(z, n)
+                return float(signed_distance_batch(qq[None], (XX @ XX.T)[None], Qb[None])[0][0])
+
+            _, l = signed_distance_batch(q[None], (X @ X.T)[None], Qb[None])
+            H, strict = signed_distance_hessian(q[None], X[None], Qb[None], l)
+            assert strict[0]
+            nz, eps = z0.size, 1e-4
+            E = np.eye(nz) * eps
+            fd = np.array(
+                [
+                    [
+                        (
+                            sd(z0 + E[i] + E[j])
+                            - sd(z0 + E[i] - E[j])
+                            - sd(z0 - E[i] + E[j])
+                            + sd(z0 - E[i] - E[j])
+                        )
+                        / (4 * eps * eps)
+                        for j in range(nz)
+                    ]
+                    for i in range(nz)
+                ]
+            )
+            assert np.abs(H[0] - fd).max() <= 1e-5 * (1.0 + np.abs(fd).max())
+            assert np.allclose(H[0], H[0].T, atol=1e-12)
+            assert np.linalg.eigvalsh(H[0][:n, :n]).min() >= -1e-12
+            checked += 1
+    assert checked == 6

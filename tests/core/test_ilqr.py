@@ -361,6 +361,43 @@ def test_warm_start_of_a_moving_obstacle_scenario_shifted_in_time() -> None:
     assert np.allclose(warm.trajectory.q, tr.q[k:], atol=1e-5)
 
 
+def test_warm_start_keeps_the_multipliers_of_a_time_shift_and_drops_those_of_a_changed_active_set(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    k = 20
+    tr = paper_result.trajectory
+    shifted = paper_scenario.replace(
+        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
+    )
+    assert solve_constrained(shifted, warm_start=paper_result).details["warm_multipliers"] == "kept"
+    # An obstacle across the previous path: its multipliers belong to another active set.
+    rock = paper_scenario.obstacles[0]
+    crossing = Obstacle(
+        center=tr.q[60].copy(), configuration=0.02 * np.eye(2), velocity=np.zeros(2), gamma=0.0, name="new"
+    )
+    changed = paper_scenario.replace(obstacles=(rock, crossing))
+    warm = solve_constrained(changed, warm_start=paper_result)
+    assert warm.details["warm_multipliers"] == "dropped"
+    assert "warm_start_abandoned_after" not in warm.details
+    assert_safe(changed, warm)
+    # (A cold solve of this problem does not certify: from the straight path the container gets
+    # wedged between the two obstacles; the warm start keeps the previous way round.)
+
+
+def test_converged_solution_leaves_no_multiplier_on_an_inactive_constraint(paper_result: SolveResult) -> None:
+    """Complementarity: ``Σ λ max(−c, 0)`` is below its tolerance when the solver says converged."""
+    assert paper_result.converged
+    last = paper_result.details["history"][-1]
+    assert last["complementarity"] <= 1e-7 * (1.0 + abs(paper_result.details["objective"]))
+
+
+def test_exact_obstacle_hessian_option_also_certifies(paper_scenario: Scenario) -> None:
+    result = solve_constrained(paper_scenario, obstacle_hessian="exact")
+    assert_safe(paper_scenario, result)
+    with pytest.raises(ScenarioError, match="obstacle_hessian"):
+        solve_constrained(paper_scenario, obstacle_hessian="newton")
+
+
 def test_warm_start_from_a_paper_result(paper_scenario: Scenario) -> None:
     paper = solve_paper(paper_scenario)
     result = solve_constrained(paper_scenario, warm_start=paper)

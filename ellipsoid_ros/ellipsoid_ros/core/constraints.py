@@ -19,8 +19,11 @@ The state vector is ``z = (q, vec X)`` with ``vec`` stacking columns (MATH §2),
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .validation import FloatArray
+
+BoolArray = NDArray[np.bool_]
 
 __all__ = [
     "eigen_constraints",
@@ -28,6 +31,8 @@ __all__ = [
     "norm_constraint",
     "obstacle_constraint",
     "signed_distance_batch",
+    "signed_distance_hessian",
+    "support_curvature",
     "to_vector",
 ]
 
@@ -255,3 +260,92 @@ def eigen_constraints(X: FloatArray, radius: float, upper: bool) -> tuple[FloatA
     vX = np.einsum("kai,kab->kib", V, X)  # row i: v_iᵀ X
     grad = sign * np.einsum("kai,kib->kiab", V, vX) / radius
     return c, grad, V
+
+
+def signed_distance_hessian(
+    d: FloatArray, X: FloatArray, Qb: FloatArray, l: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """Hessian of ``sd(E(q, XXᵀ), E(q_b, Q_b))`` in ``z = (q, vec X)`` at the maximisers ``l`` (MATH §3).
+
+    With ``f(l; θ) = ⟨l, d⟩ − ‖Xᵀl‖ − sqrt(lᵀ Q_b l)`` and ``θ = (q, vec X)``, the envelope and
+    implicit function theorems give ``∇²sd = ∇²_θθ f − Bᵀ H⁺ B``: ``∇²_θθ f = −∇²_X ‖Xᵀl‖`` (only
+    in ``X``), ``H = P (∇²_ll f − f I) P`` the Hessian of ``f`` on the sphere (``P = I − llᵀ``,
+    negative definite on the tangent space at a strict maximum) and ``B = P ∂(∇_l f)/∂θ``. The
+    second term is positive semidefinite (``sd`` is convex in ``q``); it is the curvature of the
+    obstacle's boundary as the container slides along it.
+
+    Parameters
+    ----------
+    d : ndarray, shape (K, n)
+        ``q − q_b``.
+    X : ndarray, shape (K, n, n)
+    Qb : ndarray, shape (K, n, n)
+    l : ndarray, shape (K, n)
+        The maximisers (unit vectors), from :func:`signed_distance_batch`.
+
+    Returns
+    -------
+    hessian : ndarray, shape (K, n + n², n + n²)
+        ``vec`` in column order, as :func:`to_vector`.
+    strict : ndarray of bool, shape (K,)
+        Where ``H`` is negative definite on the tangent space (a strict maximum). Elsewhere
+        (deep overlaps, ties) only ``∇²_θθ f`` is returned.
+    """
+    K, n = d.shape
+    nz = n + n * n
+    eye = np.eye(n)
+    y = np.einsum("kab,ka->kb", X, l)  # Xᵀ l
+    r = np.maximum(np.linalg.norm(y, axis=1), 1e-300)
+    Ql = np.einsum("kab,kb->ka", X, y)  # Q l
+    Qbl = np.einsum("kab,kb->ka", Qb, l)
+    s2 = np.sqrt(np.maximum(np.einsum("ka,ka->k", l, Qbl), 1e-300))
+    f = np.einsum("ka,ka->k", l, d) - r - s2
+    Q = np.einsum("kab,kcb->kac", X, X)
+    hess_ll = (
+        Ql[:, :, None] * Ql[:, None, :] / (r**3)[:, None, None]
+        - Q / r[:, None, None]
+        + Qbl[:, :, None] * Qbl[:, None, :] / (s2**3)[:, None, None]
+        - Qb / s2[:, None, None]
+    )
+    P = eye - l[:, :, None] * l[:, None, :]
+    H = P @ (hess_ll - f[:, None, None] * eye) @ P
+    scale = (
+        1.0
+        + np.linalg.norm(d, axis=1)
+        + np.sqrt(np.abs(np.trace(Q, axis1=1, axis2=2)) + np.abs(np.trace(Qb, axis1=1, axis2=2)))
+    )
+    H_full = H - (scale[:, None, None] * l[:, :, None] * l[:, None, :])
+    top = np.linalg.eigvalsh(H_full)[:, -1]
+    strict = top < -1e-9 * scale
+    # ∂(∇_l f)_i / ∂X_ab = −([δ_ia y_b + X_ib l_a] / r − (Q l)_i l_a y_b / r³), in vec order (b major).
+    J = np.zeros((K, n, nz))
+    J[:, :, :n] = eye
+    JX = (
+        -(eye[None, :, :, None] * y[:, None, None, :] + X[:, :, None, :] * l[:, None, :, None])
+        / r[:, None, None, None]
+        + (Ql[:, :, None, None] * l[:, None, :, None] * y[:, None, None, :]) / (r**3)[:, None, None, None]
+    )  # (K, i, a, b)
+    J[:, :, n:] = np.swapaxes(JX, 2, 3).reshape(K, n, n * n)
+    B = P @ J
+    hessian = np.zeros((K, nz, nz))
+    hessian[:, n:, n:] = -support_curvature(l, X)
+    if np.any(strict):
+        M = np.linalg.inv(H_full[strict])
+        Bs = B[strict]
+        hessian[strict] -= np.swapaxes(Bs, 1, 2) @ M @ Bs
+    return hessian, strict
+
+
+def support_curvature(l: FloatArray, X: FloatArray) -> FloatArray:
+    """``∇²_X ‖Xᵀ l‖ = (I − ŷŷᵀ) ⊗ l lᵀ / ‖y‖`` (``y = Xᵀ l``) in ``vec`` order, PSD, ``(K, n², n²)``.
+
+    The support term ``sqrt(lᵀ X Xᵀ l) = ‖Xᵀ l‖`` is convex in ``X``; this is the part of the
+    Hessians of (4) and (6) that a Gauss–Newton model keeps.
+    """
+    K, n = l.shape
+    y = np.einsum("kab,ka->kb", X, l)
+    norm = np.maximum(np.linalg.norm(y, axis=1), 1e-12)
+    yh = y / norm[:, None]
+    Aj = np.eye(n)[None] - yh[:, :, None] * yh[:, None, :]
+    Bi = l[:, :, None] * l[:, None, :] / norm[:, None, None]
+    return np.asarray(np.einsum("kjl,kim->kjilm", Aj, Bi).reshape(K, n * n, n * n), dtype=np.float64)

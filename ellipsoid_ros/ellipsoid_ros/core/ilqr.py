@@ -56,7 +56,14 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack
 
 from .certificate import certify, unchecked_certificate
-from .constraints import from_vector, norm_constraint, obstacle_constraint, to_vector
+from .constraints import (
+    from_vector,
+    norm_constraint,
+    obstacle_constraint,
+    signed_distance_hessian,
+    support_curvature,
+    to_vector,
+)
 from .cost import sampled_cost
 from .dynamics import discretize
 from .errors import ScenarioError
@@ -105,17 +112,38 @@ class ConstrainedOptions:
     max_inner : int
         iLQR iterations at most per outer iteration (then the multipliers are updated).
     warm_iterations : int
-        Budget of a warm-started solve; if it has not converged by then, a cold solve follows
-        (``details["warm_start_abandoned_after"]`` says so).
+        Budget of a warm-started solve that took the multipliers over; if it has not converged
+        by then, the solve starts again from the warm start's controls alone, and if that
+        fails too, cold (``details["warm_start_abandoned_after"]`` says so).
     penalty_initial, penalty_scaling, penalty_max : float
         ``ρ`` at the start, its growth factor ``φ`` and its cap.
     inner_tolerance : float
         Relative expected decrease of the augmented Lagrangian below which an inner loop stops.
+    complementarity_tolerance : float
+        Largest accepted ``Σ λ_i max(−c_i, 0)`` relative to ``1 + |J|``: multipliers left on
+        constraints that are no longer active (a warm start's, or an early outer iteration's)
+        keep pushing the path away from them, so a feasible point is only accepted once they
+        have let go (that sum bounds the cost given away by them, to first order).
     max_refinements : int
         Rounds of added check points where (4)–(6) peak between the regular ones.
     warm_multipliers : bool
         Take the multipliers, penalties and added check points over from a warm start (else
         only its policy, for the initial controls).
+    obstacle_hessian : str
+        ``"gauss-newton"`` (the default): the clearance terms' Hessian is ``ρ ∇c ∇cᵀ`` plus the
+        convex curvature of the support term in ``X``; ``"exact"``: plus the curvature of the
+        obstacle's boundary (:func:`.constraints.signed_distance_hessian`), which is negative
+        semidefinite in ``c``. Measured (``bench/scenarios.py``, cold): exact takes more
+        iterations (paper 28 against 20, 3-D 109 against 50), since the indefinite stage
+        Hessians it makes need regularisation, so it is not the default.
+    warm_multiplier_violation : float
+        The multipliers are taken over only when the warm start's controls, rolled out in the
+        new problem, violate no constraint by more than this (length units, tightened) and
+        the constraints that carry the multipliers are still active, to this much on average
+        (weighted by the multipliers). Otherwise the active set has changed (an obstacle moved
+        onto the path or away from it, or added): the old multipliers and their stiff
+        penalties then only slow the solve down, and it starts from the controls alone
+        (``details["warm_multipliers"]`` says which).
     warm_penalty_max : float
         Cap on the penalties taken over from a warm start. The full penalties keep a shifted
         problem at its (Bellman) optimum in one iteration; a lower cap would let the inner
@@ -136,9 +164,12 @@ class ConstrainedOptions:
     penalty_scaling: float = 10.0
     penalty_max: float = 1e6
     inner_tolerance: float = 1e-9
+    complementarity_tolerance: float = 1e-7
     max_refinements: int = 6
     warm_penalty_max: float = 1e6
     warm_multipliers: bool = True
+    obstacle_hessian: str = "gauss-newton"
+    warm_multiplier_violation: float = 1e-3
     certify_result: bool = True
 
 
@@ -185,6 +216,7 @@ class _Problem:
     gamma_X: float
     lam_q: float
     lam_X: float
+    exact_obstacle_hessian: bool = False
     # Extra check points added by the refinement (MATH §6, "between steps"): step, fraction, map.
     extra_k: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     extra_s: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -321,6 +353,7 @@ def _problem(scenario: Scenario, options: ConstrainedOptions) -> _Problem:
         gamma_X=w.gamma_shape,
         lam_q=w.lambda_center,
         lam_X=w.lambda_shape,
+        exact_obstacle_hessian=options.obstacle_hessian == "exact",
     )
     problem.extra_A = np.zeros((0, n, n))
     problem.extra_B = np.zeros((0, n, m))
@@ -559,19 +592,17 @@ class _Derivatives:
 
 
 def _norm_curvature(l: FloatArray, X: FloatArray, weight: FloatArray) -> FloatArray:
-    """``Σ_i weight_i ∇²_X ‖Xᵀ l_i‖ = Σ_i weight_i (I − ŷŷᵀ) ⊗ l_i l_iᵀ / ‖y‖`` (``y = Xᵀ l_i``), PSD.
+    """``Σ_i weight_i ∇²_X ‖Xᵀ l_i‖`` (:func:`.constraints.support_curvature`), PSD.
 
-    The support term ``sqrt(lᵀ X Xᵀ l) = ‖Xᵀ l‖`` is convex in ``X``; its curvature is the part of
-    the constraint Hessians of (4) and (6) that the Gauss–Newton model must keep (shapes:
-    ``l (C, k, n)``, ``X (C, n, n)``, ``weight (C, k)`` → ``(C, n², n²)`` in ``vec`` order).
+    Shapes: ``l (C, k, n)``, ``X (C, n, n)``, ``weight (C, k)`` → ``(C, n², n²)`` in ``vec`` order.
     """
     C, _, n = l.shape
-    y = np.einsum("cab,cka->ckb", X, l)
-    norm = np.maximum(np.linalg.norm(y, axis=2), 1e-12)
-    yh = y / norm[:, :, None]
-    Aj = np.eye(n)[None, None] - yh[:, :, :, None] * yh[:, :, None, :]
-    Bi = l[:, :, :, None] * l[:, :, None, :] * (weight / norm)[:, :, None, None]
-    return np.asarray(np.einsum("ckjl,ckim->cjilm", Aj, Bi).reshape(C, n * n, n * n), dtype=np.float64)
+    ci, bi = np.nonzero(weight > 0.0)
+    out = np.zeros((C, n * n, n * n))
+    if ci.size:
+        terms = support_curvature(l[ci, bi], X[ci]) * weight[ci, bi][:, None, None]
+        np.add.at(out, ci, terms)
+    return out
 
 
 def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
@@ -607,6 +638,7 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
     valid = np.ones(C)
     valid[0] = 0.0  # the initial state is fixed
     curvature = np.zeros((C, n * n, n * n))  # convex curvature of the constraint terms in vec X
+    obstacle_hessian: FloatArray | None = None  # (C, nz, nz), the exact curvature of the clearance terms
     if "obstacle" in P.kinds:
         rho = mult.rho["obstacle"]
         _, dual, active = _scalar_terms(mult.obstacle, v.obstacle, rho)
@@ -618,7 +650,14 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         lX = np.einsum("kbi,kij->kbj", l, Xc)
         g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
         g = to_vector(-l, g_X)  # (C, nb, nz)
-        if np.any(dual > 0):
+        if np.any(dual > 0) and P.exact_obstacle_hessian:
+            # The whole Hessian of δ − sd (MATH §3): the support term's convex curvature in X and
+            # the obstacle boundary's curvature in q, which Gauss–Newton would miss.
+            ci, bi = np.nonzero(dual > 0)
+            hess_sd, _ = signed_distance_hessian(v.qc[ci] - P.q_b[ci, bi], Xc[ci], P.Q_b[bi], l[ci, bi])
+            obstacle_hessian = np.zeros((C, nz, nz))
+            np.add.at(obstacle_hessian, ci, -dual[ci, bi][:, None, None] * hess_sd)
+        elif np.any(dual > 0):
             curvature = curvature + _norm_curvature(l, Xc, np.maximum(dual, 0.0))
         for b in range(nb):
             grads.append(g[:, b])
@@ -653,6 +692,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         # Gauss–Newton Hessian at the check points, plus the kept curvature in the vec-X block.
         H_state = np.matmul(np.swapaxes(G * W[:, :, None], 1, 2), G)  # (C, nz, nz)
         H_state[:, n:, n:] += curvature
+        if obstacle_hessian is not None:
+            H_state += obstacle_hessian
         B0 = N * S  # base grid points on the steps; B0 is t1, then the extra points
         # Steps: the check-point state is T_j (z_k, w_k), so the stage terms are Σ_j T_jᵀ g, Σ_j T_jᵀ H T_j.
         T_cat = P.T.reshape(S * nz, ny)
@@ -1034,22 +1075,26 @@ def solve_constrained(
     opts = ConstrainedOptions(**options)
     if opts.substeps < 1:
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
+    if opts.obstacle_hessian not in ("gauss-newton", "exact"):
+        raise ScenarioError(
+            "constrained method: obstacle_hessian must be 'gauss-newton' or 'exact', "
+            f"got {opts.obstacle_hessian!r}"
+        )
     scenario.require_target()
     if warm_start is not None:
-        # A warm start that does not settle within a modest budget is abandoned for a cold solve.
-        budget = dataclasses.replace(opts, max_iterations=min(opts.max_iterations, opts.warm_iterations))
-        result = _solve(scenario, budget, warm_start, None)
-        if result.converged or result.certificate.certified:
-            return result
-        cold = _solve(scenario, opts, None, initial_controls)
-        details = dict(cold.details)
-        details["warm_start_abandoned_after"] = result.iterations
-        result = dataclasses.replace(
-            cold,
-            iterations=result.iterations + cold.iterations,
-            solve_time_s=result.solve_time_s + cold.solve_time_s,
-            details=details,
-        )
+        # A warm start with the multipliers that does not settle within a modest budget is abandoned.
+        result = _solve(scenario, opts, warm_start, None, opts.warm_iterations)
+        if (
+            not (result.converged or result.certificate.certified)
+            and result.details["warm_multipliers"] == "kept"
+        ):
+            # The multipliers did not fit after all: again from the warm start's controls alone.
+            again = _solve(scenario, dataclasses.replace(opts, warm_multipliers=False), warm_start, None)
+            result = _combined(again, result, "warm_multipliers_abandoned_after")
+        if not (result.converged or result.certificate.certified):
+            result = _combined(
+                _solve(scenario, opts, None, initial_controls), result, "warm_start_abandoned_after"
+            )
     else:
         result = _solve(scenario, opts, None, initial_controls)
     if result.converged or result.certificate.certified or not opts.enforce_target:
@@ -1091,13 +1136,32 @@ def solve_constrained(
     )
 
 
+def _combined(result: SolveResult, abandoned: SolveResult, key: str) -> SolveResult:
+    """``result``, with the iterations and time of the ``abandoned`` attempt before it added in."""
+    details = dict(result.details)
+    details[key] = abandoned.iterations
+    for earlier in ("warm_multipliers_abandoned_after", "warm_start_abandoned_after"):
+        if earlier in abandoned.details and earlier != key:
+            details[earlier] = abandoned.details[earlier]
+    return dataclasses.replace(
+        result,
+        iterations=abandoned.iterations + result.iterations,
+        solve_time_s=abandoned.solve_time_s + result.solve_time_s,
+        details=details,
+    )
+
+
 def _solve(
     scenario: Scenario,
     opts: ConstrainedOptions,
     warm_start: SolveResult | None,
     initial_controls: tuple[FloatArray, FloatArray] | None,
+    kept_multiplier_budget: int | None = None,
 ) -> SolveResult:
-    """One AL-iLQR solve with fixed options (see :func:`solve_constrained`)."""
+    """One AL-iLQR solve with fixed options (see :func:`solve_constrained`).
+
+    ``kept_multiplier_budget`` caps the iterations when a warm start's multipliers are taken over.
+    """
     start = time.perf_counter()
     P = _problem(scenario, opts)
     tol = opts.tolerance
@@ -1115,10 +1179,18 @@ def _solve(
         w = to_vector(u0, U0)
     else:
         w = _break_symmetry(P, _unconstrained_controls(P))
+    warm_multipliers = "not used" if warm_start is None else "kept" if mult is not None else "dropped"
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
     values = _values(P, z, w, None, mult.obstacle > 0)
+    if warm_multipliers == "kept" and not _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
+        warm_multipliers = "dropped"  # the active set has changed; see ConstrainedOptions
+        mult = _Multipliers.zeros(P, opts.penalty_initial)
+        values = _values(P, z, w, None, None)
+    limit = opts.max_iterations
+    if warm_multipliers == "kept" and kept_multiplier_budget is not None:
+        limit = min(limit, kept_multiplier_budget)
     merit = _merit(P, values, mult)
 
     iterations = 0
@@ -1131,7 +1203,7 @@ def _solve(
     inner_ok = False
     previous_viol: dict[str, float] = {}
     refinements = 0
-    while outer < opts.max_outer and iterations < opts.max_iterations:
+    while outer < opts.max_outer and iterations < limit:
         outer += 1
         # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
         inner_ok = False
@@ -1144,7 +1216,7 @@ def _solve(
         else:
             inner_tol = opts.inner_tolerance
         inner_start = iterations
-        while iterations < opts.max_iterations:
+        while iterations < limit:
             if iterations - inner_start >= opts.max_inner:
                 inner_ok = True  # slow progress with these multipliers: update them instead
                 break
@@ -1188,7 +1260,10 @@ def _solve(
         history.append(
             {"outer": float(outer), "iterations": float(iterations), "merit": merit, "violation": max_v}
         )
-        if max_v <= accept and inner_ok and inner_tol <= opts.inner_tolerance:
+        gap = _complementarity_gap(P, values, mult)
+        history[-1]["complementarity"] = gap
+        settled = gap <= opts.complementarity_tolerance * (1.0 + abs(values.cost))
+        if max_v <= accept and inner_ok and inner_tol <= opts.inner_tolerance and settled:
             if refinements < opts.max_refinements:
                 new_steps, new_fractions = _refinement_points(P, z, w, values)
                 keep = new_fractions > 0  # never the fixed initial state
@@ -1220,9 +1295,11 @@ def _solve(
     final_bw = _backward(P, der, 0.0) or _backward(P, der, max(reg, 1e-8)) or last_bw
     assert final_bw is not None
     elapsed = time.perf_counter() - start
-    return _result(
+    result = _result(
         P, opts, z, w, values, mult, final_bw, converged, iterations, outer, history, elapsed, warm_start
     )
+    result.details["warm_multipliers"] = warm_multipliers
+    return result
 
 
 def _hessian_scale(der: _Derivatives) -> float:
@@ -1384,6 +1461,26 @@ def _add_points(P: _Problem, mult: _Multipliers, steps: np.ndarray, fractions: F
     mult.obstacle = np.concatenate([mult.obstacle, np.zeros((E, P.nb))])
     mult.size_max = np.concatenate([mult.size_max, np.zeros(E)])
     mult.size_min = np.concatenate([mult.size_min, np.zeros(E)])
+
+
+def _multipliers_fit(P: _Problem, v: _Values, mult: _Multipliers, slack: float) -> bool:
+    """The multipliers' constraints are still active along ``v`` (to ``slack`` on average), none violated."""
+    if max(v.violations(P).values(), default=0.0) > slack:
+        return False
+    weight = sum(float(np.sum(getattr(mult, kind))) for kind in P.kinds)
+    return weight <= 0.0 or _complementarity_gap(P, v, mult) <= slack * weight
+
+
+def _complementarity_gap(P: _Problem, v: _Values, mult: _Multipliers) -> float:
+    """``Σ λ_i max(−c_i, 0)`` over all constraints: the multipliers' weight on inactive ones."""
+    total = 0.0
+    for kind in P.kinds:
+        lam = np.asarray(getattr(mult, kind))
+        c = np.asarray(getattr(v, kind))
+        if kind in ("size_max", "size_min", "obstacle"):
+            lam, c = lam[1:], c[1:]
+        total += float(np.sum(lam * np.maximum(-c, 0.0)))
+    return total
 
 
 def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
