@@ -59,11 +59,11 @@ def _support_terms(
     l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """``f(l) = ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l)`` and its pieces; ``l`` may carry a leading axis."""
-    Ql = (Q @ l[..., None])[..., 0]
-    Qbl = (Qb @ l[..., None])[..., 0]
-    s1 = np.sqrt(np.maximum(np.sum(l * Ql, axis=-1), 1e-300))
-    s2 = np.sqrt(np.maximum(np.sum(l * Qbl, axis=-1), 1e-300))
-    f = np.sum(l * d, axis=-1) - s1 - s2
+    Ql = np.einsum("...ij,...j->...i", Q, l)
+    Qbl = np.einsum("...ij,...j->...i", Qb, l)
+    s1 = np.sqrt(np.maximum(np.einsum("...i,...i->...", l, Ql), 1e-300))
+    s2 = np.sqrt(np.maximum(np.einsum("...i,...i->...", l, Qbl), 1e-300))
+    f = np.einsum("...i,...i->...", l, d) - s1 - s2
     return f, Ql, Qbl, s1, s2, d - Ql / s1[..., None] - Qbl / s2[..., None]
 
 
