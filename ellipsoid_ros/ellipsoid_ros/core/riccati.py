@@ -10,11 +10,13 @@ separates into a centre part ``(P, p, k)`` and a shape part ``(S, R, m)``; both 
     the sampled cost ``J_h`` exactly, so ``J_h`` along the closed loop equals
     ``V_0(q0, X0)`` to rounding. Escape (MATH §4) shows as a stage Hessian
     ``h α I + B_dᵀ P_{k+1} B_d`` that is not positive definite. For speed (the planner
-    re-solves live) the recursion runs as a log-depth scan: the Riccati step is a
-    linear-fractional map, so all ``P_k`` come from powers of one ``2n × 2n`` matrix, and
-    the linear part and the closed loop are compositions of affine maps. Every step of the
-    result is checked against the one-step recursion; if the check fails, or a stage
-    Hessian is not positive definite, the plain loop runs instead (and reports the escape).
+    re-solves live) the recursion runs as a log-depth scan: with the time and the target
+    terms as extra, uncontrolled states the quadratic and the linear part are one
+    time-invariant Riccati recursion, whose step is a linear-fractional map, so all
+    ``[P_k | L_k]`` come from powers of one ``4n × 4n`` matrix (by doubling), and the closed
+    loop follows from the same powers. Every step of the result is checked against the
+    one-step recursion and the closed loop against the dynamics; if a check fails, or a
+    stage Hessian is not positive definite, the plain loop runs instead (and reports the escape).
 ``euler`` (the seed's Algorithm A1, MATH §5a)
     Explicit Euler in reverse time for the Riccati ODEs, then explicit Euler for (1), (2)
     with Theorem 1's controls. Warns (:class:`~.errors.CoarseStepWarning`) when the step
@@ -34,6 +36,7 @@ state weight ``−Γ = −Σ_b γ_b``), index 1 the shape (``β``, ``γ_X``); th
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -82,11 +85,14 @@ _INTEGRATORS = ("euler", "zoh", "rk4")
 #: ``zoh`` sweep implementations: ``auto`` tries the log-depth scan and falls back to the loop.
 ZOH_SCHEMES = ("auto", "sequential")
 
-#: The scan is accepted when, at every step, ``‖P_k − Riccati(P_{k+1})‖_max`` is at most this
-#: times the largest term of that step (``‖A_dᵀP_{k+1}A_d‖_max + h|s|``).
+#: The scan is accepted when, at every step and in every row, ``|[P | L]_k − Riccati([P | L]_{k+1})|``
+#: is at most this times the row's terms (the sum over the row of ``|[P | L]_k|`` and of the
+#: subtracted ``|(B_dᵀP_{k+1}A)ᵀK_k|``, which bound ``|hQ + AᵀP_{k+1}A|``).
 ZOH_SCAN_RTOL = 1e-11
 
-#: The closed-loop scan is kept when ``max_k ‖Y_{k+1} − F_k Y_k − e_k‖ ≤ ROLLOUT_RTOL · max(1, max ‖Y‖)``.
+#: The scan's closed loop is kept when ``max_k |x_{k+1} − A_d x_k − B_d w_k| ≤ ROLLOUT_RTOL · max(1, max|x|)``
+#: (``x`` the centre or the shape factor, ``w`` its control); the prefix scan of the other
+#: integrators uses the same test on ``Y_{k+1} − F_k Y_k − e_k``.
 ROLLOUT_RTOL = 1e-13
 
 
@@ -248,9 +254,22 @@ class _Data:
     B: FloatArray
     w: FloatArray  # (2,) control weights α, β
     state_weight: FloatArray  # (2,) −Γ, γ_X
-    Z_terminal: FloatArray  # (2, n, 2n): [λ_q I | −λ_q q_T e₁ᵀ], [λ_X I | −λ_X X_T]
-    c_terminal: FloatArray  # (2,)
+    c_terminal: FloatArray  # (2,) λ_q ‖q_T‖², λ_X ‖X_T‖²
     scenario: Scenario = field(repr=False)
+
+    @functools.cached_property
+    def Z_terminal(self) -> FloatArray:
+        """``(2, n, 2n)``: ``[λ_q I | −λ_q q_T e₁ᵀ]``, ``[λ_X I | −λ_X X_T]`` (the terminal ``[P | L]``)."""
+        s, n = self.scenario, self.n
+        target = s.require_target()
+        w = s.weights
+        I = np.eye(n)
+        Z = np.zeros((2, n, 2 * n))
+        Z[0, :, :n] = w.lambda_center * I
+        Z[0, :, n] = -w.lambda_center * target.center
+        Z[1, :, :n] = w.lambda_shape * I
+        Z[1, :, n:] = -w.lambda_shape * target.shape
+        return Z
 
     def forcing_polynomial(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """The forcing as polynomials in ``t − t0`` (see :func:`_forcing_polynomial`), for RK4 substeps."""
@@ -306,18 +325,10 @@ def _data(scenario: Scenario) -> _Data:
     target = scenario.require_target()
     n, m, N = scenario.n, scenario.m, scenario.steps
     w = scenario.weights
-    Gamma = float(np.sum(scenario.obstacle_gammas())) if scenario.obstacles else 0.0
-    I = np.eye(n)
-    Z = np.zeros((2, n, 2 * n))
-    Z[0, :, :n] = w.lambda_center * I
-    Z[0, :, n] = -w.lambda_center * target.center
-    Z[1, :, :n] = w.lambda_shape * I
-    Z[1, :, n:] = -w.lambda_shape * target.shape
+    Gamma = float(sum(o.gamma for o in scenario.obstacles))
+    qT, XT = target.center, target.shape
     c = np.array(
-        [
-            w.lambda_center * float(target.center @ target.center),
-            w.lambda_shape * float(np.sum(target.shape * target.shape)),
-        ]
+        [w.lambda_center * float(qT @ qT), w.lambda_shape * float(np.vdot(XT, XT))],
     )
     return _Data(
         n=n,
@@ -329,7 +340,6 @@ def _data(scenario: Scenario) -> _Data:
         B=scenario.B,
         w=np.array([w.alpha, w.beta]),
         state_weight=np.array([-Gamma, w.gamma_shape]),
-        Z_terminal=Z,
         c_terminal=c,
         scenario=scenario,
     )
@@ -419,7 +429,7 @@ def _first_failure(H: FloatArray, scale: FloatArray, finite: FloatArray) -> tupl
 # --------------------------------------------------------------------------- the sweeps
 
 
-def _sweep_zoh(data: _Data, scheme: str = "auto") -> _Sweep:
+def _sweep_zoh(data: _Data, scheme: str = "auto") -> _Sweep | _Scan:
     """The exact discrete DP of MATH §5b: the log-depth scan, else (or when asked) the plain loop.
 
     ``scheme``: ``"auto"`` (scan, falling back to the loop when its residual check fails or a
@@ -429,9 +439,9 @@ def _sweep_zoh(data: _Data, scheme: str = "auto") -> _Sweep:
     if scheme not in ZOH_SCHEMES:
         raise ValueError(f"zoh_scheme: expected one of {', '.join(ZOH_SCHEMES)}, got {scheme!r}")
     if scheme == "auto":
-        sw = _sweep_zoh_scan(data)
-        if sw is not None:
-            return sw
+        scan = _sweep_zoh_scan(data)
+        if scan is not None:
+            return scan
     return _sweep_zoh_sequential(data)
 
 
@@ -460,70 +470,6 @@ def _discretize_cached(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArr
     return hit
 
 
-def _inv_small(M: FloatArray) -> FloatArray:
-    """Inverses of a stack of ``r × r`` matrices; closed forms for ``r ≤ 3`` (no per-matrix LAPACK call).
-
-    Used only where a residual check follows, so the adjugate's weaker conditioning is caught.
-    """
-    r = M.shape[-1]
-    if r == 1:
-        return np.asarray(1.0 / M, dtype=np.float64)
-    if r == 2:
-        a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
-        det = a * d - b * c
-        out = np.empty_like(M)
-        out[..., 0, 0] = d / det
-        out[..., 0, 1] = -b / det
-        out[..., 1, 0] = -c / det
-        out[..., 1, 1] = a / det
-        return out
-    if r == 3:
-        cof = np.empty_like(M)
-        for i in range(3):
-            i1, i2 = (i + 1) % 3, (i + 2) % 3
-            for j in range(3):
-                j1, j2 = (j + 1) % 3, (j + 2) % 3
-                cof[..., j, i] = M[..., i1, j1] * M[..., i2, j2] - M[..., i1, j2] * M[..., i2, j1]
-        det = np.einsum("...j,...j->...", M[..., 0, :], cof[..., :, 0])
-        return np.asarray(cof / det[..., None, None], dtype=np.float64)
-    return np.asarray(np.linalg.inv(M), dtype=np.float64)
-
-
-def _positive_definite(H: FloatArray, floor: FloatArray) -> bool:
-    """Whether every ``H (…, 2, r, r)`` has LDLᵀ pivots above ``floor (2,)``, i.e. is positive definite."""
-    r = H.shape[-1]
-    if not np.all(np.isfinite(H)):
-        return False
-    if r <= 3:  # the pivots are ratios of successive leading minors
-        m1 = H[..., 0, 0]
-        pivots = [m1]
-        if r >= 2:
-            m2 = H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
-            pivots.append(m2 / m1)
-            if r == 3:
-                pivots.append(np.linalg.det(H) / m2)
-        return all(bool(np.all(pv > floor)) for pv in pivots)
-    return bool(np.all(np.linalg.eigvalsh(H)[..., 0] > floor))
-
-
-def _suffix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """For ``f_k(x) = M_k x + b_k`` (``k < N``) the compositions ``f_k ∘ … ∘ f_{N−1}`` of every ``k``.
-
-    Hillis–Steele scan: ``⌈log₂ N⌉`` batched products instead of ``N`` small ones.
-    """
-    N, n = M.shape[0], M.shape[-1]
-    cur = np.concatenate([M, b], axis=-1)
-    nxt = np.empty_like(cur)
-    d = 1
-    while d < N:
-        np.matmul(cur[: N - d, ..., :n], cur[d:], out=nxt[: N - d])
-        nxt[: N - d, ..., n:] += cur[: N - d, ..., n:]
-        nxt[N - d :] = cur[N - d :]
-        cur, nxt = nxt, cur
-        d *= 2
-    return cur[..., :n], cur[..., n:]
-
-
 def _prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
     """For ``f_k(x) = M_k x + b_k`` the compositions ``f_k ∘ … ∘ f_0`` of every ``k`` (Hillis–Steele)."""
     N, n = M.shape[0], M.shape[-1]
@@ -539,87 +485,397 @@ def _prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArra
     return cur[..., :n], cur[..., n:]
 
 
-def _sweep_zoh_scan(data: _Data) -> _Sweep | None:
+# 2×2 and 3×3 adjugates as gathers from the row-major entries: adj_flat = M[a]·M[b] − M[c]·M[d].
+_ADJ2 = (np.array([3, 1, 2, 0]), np.array([1.0, -1.0, -1.0, 1.0]))
+_ADJ3 = tuple(
+    np.array(index)
+    for index in zip(
+        *[
+            (
+                ((i + 1) % 3) * 3 + (j + 1) % 3,
+                ((i + 2) % 3) * 3 + (j + 2) % 3,
+                ((i + 1) % 3) * 3 + (j + 2) % 3,
+                ((i + 2) % 3) * 3 + (j + 1) % 3,
+            )
+            for j in range(3)  # adj[j, i] = cofactor[i, j]; row-major position j·3 + i
+            for i in range(3)
+        ],
+        strict=True,
+    )
+)
+
+
+def _inv_small(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverses and determinants of a stack of ``r × r`` matrices; adjugate closed forms for ``r ≤ 3``.
+
+    Used only where a residual check follows, so the adjugate's weaker conditioning is caught.
+    """
+    r = M.shape[-1]
+    if r > 3:
+        return np.asarray(np.linalg.inv(M), dtype=np.float64), np.asarray(np.linalg.det(M), dtype=np.float64)
+    if r == 1:
+        return np.asarray(1.0 / M, dtype=np.float64), np.asarray(M[..., 0, 0], dtype=np.float64)
+    flat = M.reshape((*M.shape[:-2], r * r))
+    if r == 2:
+        det = flat[..., 0] * flat[..., 3] - flat[..., 1] * flat[..., 2]
+        adj = flat[..., _ADJ2[0]] * _ADJ2[1]
+    else:
+        a, b, c, d = _ADJ3
+        adj = flat[..., a] * flat[..., b] - flat[..., c] * flat[..., d]
+        det = np.einsum("...j,...j->...", flat[..., :3], adj[..., ::3])
+    adj /= det[..., None]
+    return adj.reshape(M.shape), det
+
+
+def _positive_definite(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
+    """Whether every ``H (2, …, r, r)`` has LDLᵀ pivots above ``floor (2,)`` (``det``: its determinants).
+
+    For ``r ≤ 3`` the pivots are ratios of successive leading minors (the last one is ``det``).
+    """
+    r = H.shape[-1]
+    floor = floor.reshape((2,) + (1,) * (H.ndim - 3))
+    if r > 3:
+        with np.errstate(invalid="ignore"):
+            return bool(np.all(np.linalg.eigvalsh(np.where(np.isfinite(H), H, np.nan))[..., 0] > floor))
+    m1 = H[..., 0, 0]
+    ok = m1 > floor  # NaN fails every comparison
+    if r == 2:
+        ok &= det > floor * m1
+    elif r == 3:
+        m2 = m1 * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
+        ok &= m2 > floor * m1
+        ok &= det > floor * m2
+    return bool(ok.all())
+
+
+@dataclass(frozen=True)
+class _Plant:
+    """What the log-depth scan needs from ``(A, B, h)`` alone (memoised like the discretisation).
+
+    The scan works with the augmented state ``z = (x, a)`` of ``D = 2n`` entries: ``x`` the
+    centre or one column of the shape factor, ``a`` exogenous and uncontrolled, ``a⁺ = E a``:
+    for the centre ``a = (1, t − t0, 0, …)`` (``E`` adds ``h`` to the time), for the shape
+    ``a = e_c``, the column's unit vector (``E = I``). Index 0 of every stack is the centre, 1
+    the shape. ``vec`` is row-major, so ``vec(L P R) = vec(P) @ kron(Lᵀ, R)``.
+    """
+
+    A_d: FloatArray
+    B_d: FloatArray
+    #: ``(2, 2D, D)``: ``[A_aug⁻ᵀ; G A_aug⁻ᵀ]`` with ``B_dB_dᵀ`` for ``G`` (divided by ``h w`` per call).
+    left: FloatArray
+    #: ``(2, D, D)``: ``A_aug``.
+    A_aug: FloatArray
+    #: ``(2, 2nD, 2nD + mD + m²)``: ``[vec(P̂_k) | vec(P̂_{k+1})] ↦ [vec(P_k) | vec(P_k − A_dᵀP_{k+1}A_aug) |
+    #: vec(B_dᵀP_{k+1}A_aug) | vec(B_dᵀP_{k+1}B̃)]`` on the rows ``x`` of ``P_aug`` (``B̃ = [B_d; 0]``):
+    #: ``P̂`` as computed, ``P`` with its block ``xx`` symmetrised.
+    sandwich: FloatArray
+    #: ``(n², n²)``, ``(mn, n²)``, ``(mn, n²)``: ``vec(X) ↦ vec(A_d X)``, ``vec(U) ↦ vec(B_d U)``,
+    #: ``vec(U) ↦ vec(−B_d U)``.
+    dyn_A: FloatArray
+    dyn_B: FloatArray
+    neg_dyn_B: FloatArray
+
+
+@functools.cache
+def _row_symmetriser(n: int) -> FloatArray:
+    """``vec(P̂) ↦ vec(P)`` on the rows ``x`` (``n × 2n``) of ``P_aug``: ``xx`` symmetrised, ``xa`` kept."""
+    D = 2 * n
+    sym = np.zeros((n, D, n, D))
+    for i in range(n):
+        for j in range(D):
+            if j < n:
+                sym[i, j, i, j] += 0.5
+                sym[j, i, i, j] += 0.5
+            else:
+                sym[i, j, i, j] = 1.0
+    flat: FloatArray = sym.reshape(n * D, n * D)
+    flat.setflags(write=False)
+    return flat
+
+
+def _kron(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.kron`` of two matrices, without its general-purpose overhead."""
+    out = a[:, None, :, None] * b[None, :, None, :]
+    return np.asarray(out.reshape(a.shape[0] * b.shape[0], a.shape[1] * b.shape[1]), dtype=np.float64)
+
+
+_PLANTS_LOCK = threading.Lock()
+_PLANTS: dict[tuple[bytes, bytes, tuple[int, int], float], _Plant] = {}
+
+
+def _plant_cached(A: FloatArray, B: FloatArray, h: float) -> _Plant:
+    """:class:`_Plant` for ``(A, B, h)``, remembered for the last few (as :func:`_discretize_cached`)."""
+    key = (A.tobytes(), B.tobytes(), B.shape, float(h))
+    hit = _PLANTS.get(key)
+    if hit is not None:
+        return hit
+    A_d, B_d = _discretize_cached(A, B, h)
+    n, m = B_d.shape
+    D, nD = 2 * n, 2 * n * n
+    A_aug = np.zeros((2, D, D))
+    A_aug[:, :n, :n] = A_d
+    A_aug[:, n:, n:] = np.eye(n)
+    A_aug[0, n + 1, n] = h
+    with np.errstate(all="ignore"):
+        A_aug_inv = np.linalg.inv(A_aug)
+    left = np.zeros((2, 2 * D, D))
+    left[:, :D] = np.swapaxes(A_aug_inv, -1, -2)
+    left[:, D : D + n, :n] = (B_d @ B_d.T) @ A_aug_inv[0, :n, :n].T
+    B_aug = np.zeros((D, m))
+    B_aug[:n] = B_d
+    sym = _row_symmetriser(n)
+    sandwich = np.zeros((2, 2 * nD, 2 * nD + m * D + m * m))
+    for part, Aa in enumerate(A_aug):
+        sandwich[part, :nD, :nD] = sandwich[part, :nD, nD : 2 * nD] = sym
+        sandwich[part, nD:, nD:] = sym @ np.concatenate(
+            [-_kron(A_d, Aa), _kron(B_d, Aa), _kron(B_d, B_aug)], axis=1
+        )
+    I = np.eye(n)
+    plant = _Plant(
+        A_d=A_d,
+        B_d=B_d,
+        left=left,
+        A_aug=A_aug,
+        sandwich=sandwich,
+        dyn_A=_kron(A_d.T, I),
+        dyn_B=_kron(B_d.T, I),
+        neg_dyn_B=_kron(-B_d.T, I),
+    )
+    for array in (plant.left, plant.A_aug, plant.sandwich, plant.dyn_A, plant.dyn_B, plant.neg_dyn_B):
+        array.setflags(write=False)
+    with _PLANTS_LOCK:
+        if len(_PLANTS) >= 16:
+            _PLANTS.pop(next(iter(_PLANTS)))
+        _PLANTS[key] = plant
+    return plant
+
+
+def _augmented_weights(data: _Data) -> tuple[FloatArray, FloatArray]:
+    """Stage weight ``h Q_aug`` (``(2, D, D)``) and the rows ``x`` of the terminal weight (``(2, n, D)``).
+
+    Centre, ``a = (1, s)`` with ``s = t − t0``: ``−Σ_b h γ_b ‖q − c_b − s v_b‖²`` and ``λ_q ‖q − q_T‖²``;
+    shape, ``a = e_c``: ``h γ_X ‖x − X_ref e_c‖²`` and ``λ_X ‖x − X_T e_c‖²``.
+    """
+    s = data.scenario
+    n, h = data.n, data.h
+    D = 2 * n
+    w = s.weights
+    target = s.require_target()
+    C0, C1 = [0.0] * n, [0.0] * n
+    d0 = d1 = d2 = 0.0
+    for ob in s.obstacles:
+        g = h * ob.gamma
+        if g == 0.0:
+            continue
+        c, v = ob.center.tolist(), ob.velocity.tolist()
+        for i in range(n):
+            C0[i] += g * c[i]
+            C1[i] += g * v[i]
+            d0 -= g * c[i] * c[i]
+            d1 -= g * c[i] * v[i]
+            d2 -= g * v[i] * v[i]
+    hG = h * float(data.state_weight[0])
+    pad = [0.0] * (n - 2)
+    centre = [[hG if i == j else 0.0 for j in range(n)] + [C0[i], C1[i], *pad] for i in range(n)]
+    centre.append([*C0, d0, d1, *pad])
+    centre.append([*C1, d1, d2, *pad])
+    centre.extend([[0.0] * D] * (n - 2))
+    hQ = np.empty((2, D, D))
+    hQ[0] = centre
+    J = np.empty((n, D))  # ‖J (x, e_c)‖² = ‖x − X e_c‖²
+    J[:, :n] = np.eye(n)
+    J[:, n:] = -s.X_ref
+    np.matmul(J.T, J * (h * w.gamma_shape), out=hQ[1])
+    lq = w.lambda_center
+    Lam = np.empty((2, n, D))
+    Lam[0] = [
+        [lq if i == j else 0.0 for j in range(n)] + [-lq * qi, *([0.0] * (n - 1))]
+        for i, qi in enumerate(target.center.tolist())
+    ]
+    J[:, n:] = -target.shape
+    np.multiply(J, w.lambda_shape, out=Lam[1])
+    return hQ, Lam
+
+
+@dataclass(frozen=True)
+class _Scan:
+    """The log-depth scan's output: the solution, the closed loop (``None`` if its check failed), ``V_0``."""
+
+    solution: RiccatiSolution
+    trajectory: Trajectory | None
+    value: float
+    integrator: str = "zoh"
+    scheme: str = "scan"
+    stiffness: float = math.nan
+
+
+def _value_at_start(P0: list[list[list[float]]], q0: list[float], X0: list[list[float]], n: int) -> float:
+    """``q0ᵀPq0 + 2pᵀq0 + tr(X0ᵀSX0) + 2tr(RᵀX0)`` from the rows ``x`` of ``P_aug,0`` (plain floats)."""
+    Pc, Px = P0
+    value = 0.0
+    for i in range(n):
+        row_c, row_x = Pc[i], Px[i]
+        value += q0[i] * (sum(row_c[j] * q0[j] for j in range(n)) + 2.0 * row_c[n])
+        for c in range(n):
+            value += X0[i][c] * (sum(row_x[j] * X0[j][c] for j in range(n)) + 2.0 * row_x[n + c])
+    return value
+
+
+def _sweep_zoh_scan(data: _Data) -> _Scan | None:
     """The discrete DP of MATH §5b in ``O(log N)`` numpy calls; ``None`` when it cannot vouch for it.
 
-    Quadratic part: with ``A_d`` invertible the Riccati step is the linear-fractional map
-    ``P = hsI + A_dᵀ P'(I + G P')⁻¹ A_d`` (``G = B_d B_dᵀ/(h w)``, Woodbury), i.e.
-    ``P_k = Y X⁻¹`` with ``[X; Y] = 𝐌^{N−k} [I; λI]`` and
-    ``𝐌 = [[A_d⁻¹, A_d⁻¹G], [hs A_d⁻¹, hs A_d⁻¹G + A_dᵀ]]``: all powers by doubling.
-    Linear part ``L_k = h C_k + F_kᵀ L_{k+1}`` (``F_k = A_d − B_d K_k``): a suffix scan of affine
-    maps. Constants: a cumulative sum. The result is accepted only if every ``P_k`` satisfies
-    the one-step recursion to ``ZOH_SCAN_RTOL`` (relative) and every stage Hessian is positive
-    definite; otherwise the caller runs the plain loop (which also reports an escape).
+    The obstacle and target terms are affine in ``(1, t − t0)`` (the shape's in the column's unit
+    vector), so with those as extra, uncontrolled states ``a`` (:class:`_Plant`) the DP is one
+    time-invariant Riccati recursion for ``P_aug`` (``D × D``, ``D = 2n``): ``V_k(x) = (x, a_k)ᵀ
+    P_aug,k (x, a_k)``, whose rows ``x`` are ``[P_k | L_k]`` (the quadratic and the linear part).
+    With ``A_d`` invertible its step is the linear-fractional map ``P = hQ + A_augᵀ P'(I + G P')⁻¹
+    A_aug`` (``G = B̃B̃ᵀ/(h w)``, Woodbury), so ``P_aug,k = Y X⁻¹`` with ``[X; Y] = 𝐌^{N−k}[I; Λ]``,
+    ``𝐌 = [[A⁻¹, A⁻¹G], [hQ A⁻¹, hQ A⁻¹G + Aᵀ]]``: all powers by doubling, and only the rows ``x``
+    of ``[Xᵀ | Yᵀ]`` are needed, since ``X`` is block triangular: ``[P | L] = X_xx⁻ᵀ (Y_x)ᵀ``. The
+    constants ``k, m`` (seed 18) are the backward sums of their increments, as in the loop. The
+    closed loop is ``x_{k+1} = F_k x_k + e_k`` with ``F_k = X_xx,k+1 X_xx,k⁻¹`` and ``e_k = −B_d k_k``,
+    summed by variation of constants. The result is accepted only if every step satisfies the
+    one-step recursion of ``[P | L]`` to ``ZOH_SCAN_RTOL`` (row by row, relative to that row's
+    terms) and every stage Hessian is positive definite; otherwise the caller runs the plain loop
+    (which also reports an escape). The closed loop is kept if it satisfies the dynamics with the
+    reported controls to ``ROLLOUT_RTOL``; else ``trajectory`` is ``None`` (and the caller steps it).
     """
     n, m, N, h = data.n, data.m, data.N, data.h
-    A_d, B_d = _discretize_cached(data.A, data.B, h)
-    I = np.eye(n)
-    hs = (h * data.state_weight)[:, None, None] * I
-    hW = (h * data.w)[:, None, None] * np.eye(m)
+    D, nD = 2 * n, 2 * n * n
+    pl = _plant_cached(data.A, data.B, h)
+    hw = h * data.w
+    hQ, Lam = _augmented_weights(data)
+    s = data.scenario
     with np.errstate(all="ignore"):
-        A_inv = _inv_small(A_d)
-        G = (B_d @ B_d.T)[None] / (h * data.w)[:, None, None]
-        Mh = np.empty((2, 2 * n, 2 * n))
-        Mh[:, :n, :n] = A_inv
-        Mh[:, :n, n:] = A_inv @ G
-        Mh[:, n:, :n] = hs @ A_inv
-        Mh[:, n:, n:] = hs @ Mh[:, :n, n:] + A_d.T
-        lam = data.Z_terminal[:, :, :n]
-        XY = np.empty((N + 1, 2, 2 * n, n))
-        XY[0, :, :n] = I
-        XY[0, :, n:] = lam
-        L, power = 1, Mh
+        # 𝐌ᵀ = [[A⁻ᵀ, A⁻ᵀhQ], [GA⁻ᵀ, GA⁻ᵀhQ + A]] (all blocks augmented).
+        MT = np.empty((2, 2 * D, 2 * D))
+        MT[:, :, :D] = pl.left
+        MT[:, D : D + n, :n] /= hw[:, None, None]
+        np.matmul(MT[:, :, :D], hQ, out=MT[:, :, D:])
+        MT[:, D:, D:] += pl.A_aug
+        # Row block k of XY: the rows x of [Xᵀ | Yᵀ] at grid point k; doubling from k = N down.
+        XY = np.zeros((2, (N + 1) * n, 2 * D))
+        XY[:, N * n :, :n] = np.eye(n)
+        XY[:, N * n :, D:] = Lam
+        L, power = 1, MT
         while L <= N:
-            top = min(2 * L, N + 1)
-            XY[L:top] = power @ XY[: top - L]
+            lo = max(0, N - 2 * L + 1)
+            np.matmul(XY[:, (lo + L) * n :], power, out=XY[:, lo * n : (N - L + 1) * n])
             L *= 2
             if L <= N:
                 power = power @ power
-        P = (XY[::-1, :, n:] @ _inv_small(XY[::-1, :, :n])) if n <= 3 else _yx_inv(XY[::-1])
-        P = 0.5 * (P + np.swapaxes(P, -1, -2))
-        P[N] = lam
-        Pn = P[1:]
-        BP = B_d.T @ Pn  # (N, 2, m, n): B_dᵀP_{k+1}
-        H = BP @ B_d + hW
-        if not _positive_definite(H, _PD_RTOL * h * data.w):
+        V = XY.reshape(2, N + 1, n, 2 * D)
+        Xi_T, _ = _inv_small(V[:, :, :, :n])  # X_xx⁻ᵀ
+        # Row k of Pw: [P̂_k | P̂_{k+1} | 1] (rows x of P_aug; P̂_{N+1} = 0), for one GEMM per part;
+        # the last row of the matrix adds −hQ to the residual block and h w I to the Hessian block.
+        Pw = np.empty((2, N + 2, 2 * nD + 1))
+        np.matmul(Xi_T, V[:, :, :, D:], out=Pw[:, : N + 1, :nD].reshape(2, N + 1, n, D))
+        Pw[:, : N + 1, nD : 2 * nD] = Pw[:, 1:, :nD]
+        Pw[:, N, nD : 2 * nD] = 0.0
+        Pw[:, :, 2 * nD] = 1.0
+        sandwich = np.empty((2, 2 * nD + 1, pl.sandwich.shape[-1]))
+        sandwich[:, : 2 * nD] = pl.sandwich
+        bias = sandwich[:, 2 * nD]
+        bias[:, :nD] = 0.0
+        np.negative(hQ[:, :n].reshape(2, nD), out=bias[:, nD : 2 * nD])
+        bias[:, 2 * nD : 2 * nD + m * D] = 0.0
+        bias[:, 2 * nD + m * D :] = hw[:, None] * np.eye(m).reshape(m * m)
+        out = np.matmul(Pw[:, : N + 1], sandwich)
+        Ps = out[..., :nD].reshape(2, N + 1, n, D)  # [P_k | L_k]
+        BPA = out[:, :N, 2 * nD : 2 * nD + m * D].reshape(2, N, m, D)  # B_dᵀ P_{k+1} A_aug
+        H = out[:, :N, 2 * nD + m * D :].reshape(2, N, m, m)  # h w I + B_dᵀ P_{k+1} B_d
+        H_inv, det = _inv_small(H)
+        if not _positive_definite(H, det, _PD_RTOL * hw):
             return None
-        H_inv = _inv_small(H)
-        BPA = BP @ A_d
-        K = H_inv @ BPA
-        APA = A_d.T @ Pn @ A_d
-        residual = P[:N] - (hs + APA - np.swapaxes(BPA, -1, -2) @ K)
-        # Step by step, relative to the largest term of that step's recursion.
-        scale = np.max(np.abs(APA), axis=(-1, -2)) + np.abs(h * data.state_weight)[None, :]
-        if not np.all(np.max(np.abs(residual), axis=(-1, -2)) <= ZOH_SCAN_RTOL * scale):
+        K = np.matmul(H_inv, BPA)  # (2, N, m, D): u = −K (x, a)
+        C = np.matmul(np.swapaxes(BPA, -1, -2), K)  # (B̃ᵀP'A)ᵀ K
+        # [P | L]_k = (hQ + A_augᵀ P_aug,k+1 A_aug)_x − C_x, row by row relative to the row's terms.
+        residual = np.abs(out[:, :N, nD : 2 * nD].reshape(2, N, n, D) + C[:, :, :n])
+        scale = np.abs(C[:, :, :n])
+        scale += np.abs(Ps[:, :N])
+        row_scale = scale.reshape(2 * N * n, D) @ np.full(D, ZOH_SCAN_RTOL)
+        finite = math.isfinite(float(row_scale.sum()))
+        if not (finite and (residual.reshape(2 * N * n, D) <= row_scale[:, None]).all()):
             return None
-        C, d = data.forcing(data.t[:-1])
-        F = A_d - B_d @ K
-        Ms, bs = _suffix_compose(np.swapaxes(F, -1, -2), h * C)
-        L_N = data.Z_terminal[:, :, n:]
-        Z = np.empty((N + 1, 2, n, 2 * n))
-        Z[:, :, :, :n] = P
-        Z[:N, :, :, n:] = Ms @ L_N + bs
-        Z[N, :, :, n:] = L_N
-        BL = B_d.T @ Z[1:, :, :, n:]  # B_dᵀL_{k+1}
-        KK = np.empty((N, 2, m, 2 * n))
-        KK[:, :, :, :n] = K
-        KK[:, :, :, n:] = H_inv @ BL
-        if not np.all(np.isfinite(Z)) or not np.all(np.isfinite(KK)):
-            return None
-    trace = np.einsum("kbij,kbij->kb", BL, KK[:, :, :, n:])
-    c = np.empty((N + 1, 2))
-    c[N] = data.c_terminal
-    c[:N] = data.c_terminal[None, :] + np.cumsum((h * d - trace)[::-1], axis=0)[::-1]
-    e = -(B_d @ KK[:, :, :, n:])
-    return _Sweep("zoh", Z, c, KK, F, e, math.nan, A_d, B_d, "scan")
 
+        ts = data.t - s.t0
+        # Constants: c_k = c_{k+1} + a_kᵀ (hQ_aa − C_aa,k) a_k (for the shape, the trace).
+        increments = np.empty((2, N + 1))
+        increments[:, N] = data.c_terminal
+        t = ts[:N]
+        q00, q01, q11 = float(hQ[0, n, n]), float(hQ[0, n, n + 1]), float(hQ[0, n + 1, n + 1])
+        inc = increments[0, :N]
+        np.multiply(C[0, :, n + 1, n + 1], t, out=inc)
+        inc += 2.0 * C[0, :, n, n + 1]
+        inc *= t
+        inc += C[0, :, n, n]
+        if q01 != 0.0 or q11 != 0.0:  # a moving obstacle: d(s) = d0 + d1 s + d2 s²
+            inc -= t * (2.0 * q01 + t * q11)
+        np.subtract(q00, inc, out=inc)
+        inc = increments[1, :N]
+        np.add(C[1, :, n, n], C[1, :, n + 1, n + 1], out=inc)
+        for i in range(n + 2, D):
+            inc += C[1, :, i, i]
+        np.subtract(sum(hQ[1, n:, n:].diagonal().tolist()), inc, out=inc)
+        constants = np.cumsum(increments[:, ::-1], axis=1)[:, ::-1]
 
-def _yx_inv(XY: FloatArray) -> FloatArray:
-    """``Y X⁻¹`` for a stack of ``[X; Y]`` (``n > 3``), by one batched solve."""
-    n = XY.shape[-1]
-    X, Y = XY[..., :n, :], XY[..., n:, :]
-    sol = np.linalg.solve(np.swapaxes(X, -1, -2), np.swapaxes(Y, -1, -2))
-    return np.asarray(np.swapaxes(sol, -1, -2), dtype=np.float64)
+        # Feed-forward k_k = K_a a_k: the centre's in column 0 (a = (1, s)), the shape's K_a (a = e_c).
+        kff = np.zeros((2, N, m, n))
+        k_center = kff[0, :, :, 0]
+        np.multiply(K[0, :, :, n + 1], t[:, None], out=k_center)
+        k_center += K[0, :, :, n]
+        kff[1] = K[1, :, :, n:]
+        e = np.matmul(kff.reshape(2 * N, m * n), pl.neg_dyn_B).reshape(2, N, n, n)  # −B_d k
+        # x_k = X_xx,k (X_xx,0⁻¹ x_0 + Σ_{i<k} X_xx,i+1⁻¹ e_i)
+        Xi = np.swapaxes(Xi_T, -1, -2)
+        acc = np.empty((2, N + 1, n, n))
+        x0 = np.zeros((2, n, n))
+        x0[0, :, 0] = s.q0
+        x0[1] = s.X0
+        np.matmul(Xi[:, 0], x0, out=acc[:, 0])
+        np.matmul(Xi[:, 1:], e, out=acc[:, 1:])
+        np.cumsum(acc, axis=1, out=acc)
+        x = np.matmul(np.swapaxes(V[:, :, :, :n], -1, -2), acc)
+        W = np.matmul(K[..., :n], x[:, :N])
+        W += kff
+        np.negative(W, out=W)
+        # The closed loop must satisfy x_{k+1} = A_d x_k + B_d w_k with the controls reported.
+        step = np.matmul(x.reshape(2 * (N + 1), n * n), pl.dyn_A).reshape(2, N + 1, n, n)[:, :N]
+        step += np.matmul(W.reshape(2 * N, m * n), pl.dyn_B).reshape(2, N, n, n)
+        step -= x[:, 1:]
+        size = float(np.abs(x).max())
+        exact = math.isfinite(size) and float(np.abs(step).max()) <= ROLLOUT_RTOL * max(size, 1.0)
+        # V_0 = tr(x0ᵀ P x0) + 2 tr(x0ᵀ L a0) + c_0 per part (a0 = e_1 for the centre, I for the shape).
+        value = _value_at_start(Ps[:, 0].tolist(), s.q0.tolist(), s.X0.tolist(), n)
+        value += float(constants[0, 0]) + float(constants[1, 0])
+
+    Pc, Px = Ps[0], Ps[1]
+    solution = RiccatiSolution(
+        integrator="zoh",
+        t=data.t,
+        P=Pc[:, :, :n],
+        p=Pc[:, :, n] + ts[:, None] * Pc[:, :, n + 1],
+        k=constants[0],
+        S=Px[:, :, :n],
+        R=Px[:, :, n:],
+        m=constants[1],
+        K_center=K[0, :, :, :n],
+        k_center=k_center,
+        K_shape=K[1, :, :, :n],
+        k_shape=K[1, :, :, n:],
+        A_d=pl.A_d,
+        B_d=pl.B_d,
+    )
+    trajectory = None
+    if exact:
+        trajectory = Trajectory(
+            t=data.t,
+            q=np.ascontiguousarray(x[0, :, :, 0]),
+            X=x[1],
+            u=np.ascontiguousarray(W[0, :, :, 0]),
+            U=W[1],
+        )
+    return _Scan(solution, trajectory, value)
 
 
 def _sweep_zoh_sequential(data: _Data) -> _Sweep:
@@ -832,7 +1088,7 @@ def _coarse_message(data: _Data, scheme: str, stiffness: float, rate: float) -> 
 
 def _sweep(
     scenario: Scenario, integrator: str | None = None, zoh_scheme: str = "auto"
-) -> tuple[_Data, _Sweep]:
+) -> tuple[_Data, _Sweep | _Scan]:
     integrator = integrator or scenario.integrator
     if integrator not in _INTEGRATORS:
         raise ValueError(f"integrator: expected one of {', '.join(_INTEGRATORS)}, got {integrator!r}")
@@ -842,7 +1098,9 @@ def _sweep(
     return data, _sweep_continuous(data, integrator)
 
 
-def _solution(data: _Data, sw: _Sweep) -> RiccatiSolution:
+def _solution(data: _Data, sw: _Sweep | _Scan) -> RiccatiSolution:
+    if isinstance(sw, _Scan):
+        return sw.solution
     n = data.n
     Z, KK = sw.Z, sw.KK
     return RiccatiSolution(
@@ -864,7 +1122,11 @@ def _solution(data: _Data, sw: _Sweep) -> RiccatiSolution:
     )
 
 
-def _rollout(data: _Data, sw: _Sweep) -> Trajectory:
+def _rollout(data: _Data, sw: _Sweep | _Scan) -> Trajectory:
+    if isinstance(sw, _Scan):
+        if sw.trajectory is not None:
+            return sw.trajectory
+        sw = _gains_sweep(data, sw.solution)
     n, N = data.n, data.N
     s = data.scenario
     Y = np.zeros((N + 1, 2, n, n))
@@ -937,6 +1199,11 @@ def closed_loop(scenario: Scenario, solution: RiccatiSolution) -> Trajectory:
     (``q⁺ = A_d q + B_d u``); ``euler``: explicit Euler for (1), (2) as in Algorithm A1.
     """
     data = _data(scenario)
+    return _rollout(data, _gains_sweep(data, solution))
+
+
+def _gains_sweep(data: _Data, solution: RiccatiSolution) -> _Sweep:
+    """The closed-loop steps ``Y_{k+1} = F_k Y_k + e_k`` of ``solution``'s gains, for :func:`_rollout`."""
     n, N = data.n, data.N
     KK = np.empty((N, 2, data.m, 2 * n))
     KK[:, 0, :, :n] = solution.K_center
@@ -952,8 +1219,7 @@ def closed_loop(scenario: Scenario, solution: RiccatiSolution) -> Trajectory:
         A_d, B_d = _discretize_cached(data.A, data.B, data.h)
         F = A_d[None, None] - B_d[None, None] @ KK[:, :, :, :n]
         e = -(B_d[None, None] @ KK[:, :, :, n:])
-    sw = _Sweep(solution.integrator, np.empty(0), np.empty(0), KK, F, e, solution.stiffness, None, None)
-    return _rollout(data, sw)
+    return _Sweep(solution.integrator, np.empty(0), np.empty(0), KK, F, e, solution.stiffness, None, None)
 
 
 def solve_paper(scenario: Scenario, *, certify_result: bool = True, zoh_scheme: str = "auto") -> SolveResult:
@@ -984,7 +1250,7 @@ def solve_paper(scenario: Scenario, *, certify_result: bool = True, zoh_scheme: 
     trajectory = _rollout(data, sw)
     solution = _solution(data, sw)
     cost = sampled_cost(scenario, trajectory)
-    value = solution.value(0, scenario.q0, scenario.X0)
+    value = sw.value if isinstance(sw, _Scan) else solution.value(0, scenario.q0, scenario.X0)
     elapsed = time.perf_counter() - start
     if certify_result:
         certificate = certify(scenario, trajectory)
