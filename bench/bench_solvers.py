@@ -143,13 +143,24 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
         raise AssertionError(f"numba sweep disagrees with solve_paper on {scenario.name}: {agreement}")
 
     zoh = (args[0], args[1])  # memoised ZOH, as the project memoises dynamics.discretize
+    riccati = importlib.import_module("ellipsoid_ros.core.riccati")
+    # What the project memoises for repeated (A, B, h): the ZOH pair and matrices built from it alone.
+    memos = [getattr(riccati, name) for name in ("_DISCRETIZATIONS", "_PLANTS") if hasattr(riccati, name)]
+
+    def project_uncached() -> None:
+        for memo in memos:
+            memo.clear()
+        solve_paper(scenario, certify_result=False)
+
     # Interleaved, so that load changes during the run hit every solver alike.
-    t_project, t_kernel, t_e2e, t_discretize = interleaved_times(
+    t_project, t_kernel, t_e2e, t_discretize, t_project_cold, t_e2e_cold = interleaved_times(
         [
             lambda: solve_paper(scenario, certify_result=False),
             lambda: nbr.riccati_sweep(args),
             lambda: nbr.riccati_sweep(nbr.prepare_inputs(scenario, zoh=zoh)),
             lambda: discretize(scenario.A, scenario.B, scenario.h),
+            project_uncached,
+            lambda: nbr.riccati_sweep(nbr.prepare_inputs(scenario)),
         ],
         repeats,
         min_total=1.0,
@@ -180,6 +191,9 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
         "numba_kernel_s": t_kernel,
         "numba_end_to_end_s": t_e2e,
         "discretize_s": t_discretize,
+        "project_uncached_s": t_project_cold,
+        "numba_end_to_end_uncached_s": t_e2e_cold,
+        "ratio_uncached_project_over_numba_e2e": t_project_cold / t_e2e_cold,
         "ipopt_s": t_ipopt,
         "ipopt_wall_s": t_ipopt_wall,
         "ipopt_status": ipopt.status,

@@ -243,17 +243,20 @@ def _paper_section(data: Any, title: str) -> list[str]:
         "IPOPT's own `t_wall_total`. Project = `solve_paper(scenario, certify_result=False)` (sweep, "
         "closed loop, `J_h`, `V(t0)`, from the `Scenario`). Numba end-to-end = `prepare_inputs` (obstacle "
         "centres on the grid, weights) + the compiled sweep, rollout and `J_h`; numba kernel = the compiled "
-        "part alone. The project memoises `dynamics.discretize` for repeated `(A, B, h)`, so numba "
-        "end-to-end gets the same memoised `(A_d, B_d)`; `discretize ms` is what one uncached call "
-        "(`scipy.linalg.expm` of the block matrix) costs, for reference — with SciPy's OpenBLAS on its "
-        "default threads it can take milliseconds on a loaded machine (thread wake-ups). All four are "
-        "timed round robin, so load changes hit them alike.",
+        "part alone. The project memoises, for repeated `(A, B, h)`, `dynamics.discretize` and the "
+        "constant matrices of its scan built from `(A_d, B_d, h)` alone (nothing that depends on the "
+        "weights, the obstacles or the target), so numba end-to-end gets the same memoised "
+        "`(A_d, B_d)`; `discretize ms` is what one uncached call (`scipy.linalg.expm` of the block "
+        "matrix) costs, for reference — with SciPy's OpenBLAS on its default threads it can take "
+        "milliseconds on a loaded machine (thread wake-ups). `uncached` = both with nothing memoised "
+        "(the project's memos cleared before every call, numba's `prepare_inputs` discretising). All "
+        "are timed round robin, so load changes hit them alike.",
         "",
-        "| scenario | N | project ms | numba e2e ms | numba kernel ms | discretize ms | IPOPT QP ms | "
-        "project / numba e2e "
+        "| scenario | N | project ms | numba e2e ms | numba kernel ms | discretize ms | "
+        "uncached: project / numba e2e ms | IPOPT QP ms | project / numba e2e "
         f"(target ≤ {TARGET_PAPER_VS_NUMBA:g}×) | project / numba kernel | IPOPT / project "
         f"(target ≥ {TARGET_PAPER_VS_IPOPT:g}×) | J_h project | J_h IPOPT | max traj. diff numba, IPOPT |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for case in data["cases"]:
         sc = case["scenario"]
@@ -268,7 +271,9 @@ def _paper_section(data: Any, title: str) -> list[str]:
         lines.append(
             f"| {sc['name']} | {sc['steps']} | {_ms(case['project_s'])} | "
             f"{_ms(case['numba_end_to_end_s'])} | {_ms(case['numba_kernel_s'])} | "
-            f"{_ms(case.get('discretize_s'))} | {_ms(case['ipopt_s'])} | "
+            f"{_ms(case.get('discretize_s'))} | "
+            f"{_ms(case.get('project_uncached_s'))} / {_ms(case.get('numba_end_to_end_uncached_s'))} | "
+            f"{_ms(case['ipopt_s'])} | "
             f"{_x(r1)} {_met(r1 <= TARGET_PAPER_VS_NUMBA)} | {_x(r2)} | "
             f"{_x(r3, 2)} {_met(r3 >= TARGET_PAPER_VS_IPOPT)} | {_num(case['cost_project'], '.10g')} | "
             f"{_num(case['objective_ipopt'], '.10g')} | {dn:.1e}, {di:.1e} |"
