@@ -19,15 +19,17 @@ every check point, and a solve that stalls a little short of its own test is sti
 
 Method (as ALTRO): an outer loop of multiplier updates ``λ ← max(0, λ + ρ c)`` and penalty
 increases ``ρ ← φ ρ`` where a violation did not fall enough; an inner iLQR loop on ALTRO's
-augmented Lagrangian ``J + Σ (λ c + ρ c² / 2)`` over the constraints that are violated or
-carry a positive multiplier, with Gauss–Newton Hessians of the constraint terms plus the
-convex curvature of the support terms ``‖Xᵀ l‖`` and of ``λmax(X Xᵀ)``, a
+augmented Lagrangian ``J + Σ (λ c + ρ c² / 2)`` over the constraints that are violated or carry
+a positive multiplier, with Gauss–Newton Hessians of the constraint terms plus the convex
+curvature of the support terms ``‖Xᵀ l‖``, of ``λmax(X Xᵀ)`` and of ``−σmin(X)``, a
 Levenberg–Marquardt regularised backward pass and an Armijo line search in the forward pass
-(which also keeps ``det X > 0``). After convergence, points where a state constraint peaks
-between the check points are located on a finer grid (parabolic interpolation) and added,
-and the solve continues. The cost and the dynamics are quadratic and linear, so with no
-active constraint one iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method
-with ``γ_b = 0`` and ``zoh``.
+(which also keeps ``det X > 0``, and goes past the full step while that gains much more than
+the model predicts). The outer loop stops when the violation is below the tolerance and the
+multipliers have let go of every inactive constraint (complementarity). After convergence,
+points where a state constraint peaks between the check points are located on a finer grid
+(parabolic interpolation) and added, and the solve continues. The cost and the dynamics are
+quadratic and linear, so with no active constraint one iLQR step is the exact discrete DP (MATH
+§5b), i.e. the paper method with ``γ_b = 0`` and ``zoh``.
 
 Size bounds act on the extreme eigenvalues of ``Q`` (``∂λ/∂X = 2 v vᵀ X``), the clearance
 on the exact signed distance of MATH §3 (:func:`.constraints.obstacle_constraint`).
@@ -605,6 +607,33 @@ def _norm_curvature(l: FloatArray, X: FloatArray, weight: FloatArray) -> FloatAr
     return out
 
 
+#: Violation (length units) above which the σmin curvature's penalty weight stops growing.
+_CURVATURE_VIOLATION = 1e-3
+
+
+def _sigma_min_curvature(X: FloatArray) -> FloatArray:
+    """The PSD part of ``−∇²σmin(X)`` in ``vec`` order, ``(K, n², n²)`` for ``X (K, n, n)``.
+
+    With ``X = U Σ Vᵀ`` and ``a_ij = u_iᵀ dX v_j``, the second-order term of the smallest singular
+    value ``σ_1`` is ``Σ_{j≠1} [σ_1 (a_1j² + a_j1²) + 2 σ_j a_1j a_j1] / (σ_1² − σ_j²)``. In ``−σ_1``
+    each pair splits into ``(a_1j + a_j1)² / (2 (σ_j − σ_1))`` (convex: the container stretching
+    along its thin axis) and ``−(a_1j − a_j1)² / (2 (σ_j + σ_1))`` (concave: turning), and the
+    convex part is what the model keeps, as the Gauss–Newton model keeps the support term's. The
+    gap ``σ_j − σ_1`` is floored at ``1e-3 (σ_j + σ_1)`` (a round container has no smooth ``σmin``).
+    """
+    K, n, _ = X.shape
+    U, sig, Vt = np.linalg.svd(X)  # descending singular values: the smallest is the last
+    u1, v1 = U[:, :, -1], Vt[:, -1, :]
+    out = np.zeros((K, n * n, n * n))
+    for j in range(n - 1):
+        uj, vj = U[:, :, j], Vt[:, j, :]
+        # vec(u vᵀ) in column order: entry (a, b) at b n + a.
+        s = (v1[:, :, None] * uj[:, None, :] + vj[:, :, None] * u1[:, None, :]).reshape(K, n * n)
+        gap = np.maximum(sig[:, j] - sig[:, -1], 1e-3 * (sig[:, j] + sig[:, -1]))
+        out += s[:, :, None] * s[:, None, :] / (2.0 * gap)[:, None, None]
+    return out
+
+
 def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
     """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once)."""
     n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
@@ -667,7 +696,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         if kind not in P.kinds:
             continue
         # (4): ∂λmax/∂X = 2 v vᵀ X, and the term has the PSD curvature (I ⊗ v vᵀ) λ̃ / r, kept.
-        # (5): ∂σmin/∂X = v vᵀ X / σmin; its curvature is not kept (Gauss–Newton).
+        # (5): ∂σmin/∂X = v vᵀ X / σmin = u vᵀ; the convex part of the curvature of r_min − σmin is
+        # kept (:func:`_sigma_min_curvature`), the concave part (rotations) is not.
         rho = mult.rho[kind]
         _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
         dual = dual * valid
@@ -684,6 +714,14 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
             M = vec[:, :, None] * vec[:, None, :] * (np.maximum(dual, 0.0) / radius)[:, None, None]
             for a in range(n):
                 curvature[:, a * n : (a + 1) * n, a * n : (a + 1) * n] += M
+        else:
+            # The weight λ + ρ c of the curvature, with c capped near the boundary: far outside,
+            # a large ρ c would make the model refuse to change the shape at all.
+            near = getattr(mult, kind) + rho * np.minimum(getattr(v, kind), _CURVATURE_VIOLATION)
+            lam = np.where(active, np.maximum(near, 0.0), 0.0) * valid
+            points = np.flatnonzero(lam > 0.0)
+            if points.size:
+                np.add.at(curvature, points, lam[points, None, None] * _sigma_min_curvature(Xc[points]))
     if grads:
         G = np.stack(grads, axis=1)  # (C, nc, nz)
         D = np.stack(duals, axis=1)  # (C, nc)
@@ -1242,6 +1280,24 @@ def _solve(
                     accepted = True
                     break
                 step *= 0.5
+            if accepted and step == 1.0:
+                # A full step that gained much more than the model predicted: the model's curvature
+                # is too high along it (Gauss–Newton terms of constraints the step leaves behind), so
+                # try further along the same line, which is exact to extend (linear dynamics).
+                while merit - merit_new > 1.5 * -(step * bw.dV1 + step * step * bw.dV2) and step < 8.0:
+                    z_try = z + 2.0 * (z_new - z)
+                    w_try = w + 2.0 * (w_new - w)
+                    values_try = _values(P, z_try, w_try, values_new.obstacle_l, mult.obstacle > 0)
+                    merit_try = _merit(P, values_try, mult)
+                    if not (values_try.oriented and merit_try < merit_new):
+                        break
+                    z_new, w_new, values_new, merit_new, step = (
+                        z_try,
+                        w_try,
+                        values_try,
+                        merit_try,
+                        2.0 * step,
+                    )
             if accepted:
                 z, w, values = z_new, w_new, values_new
                 improvement = merit - merit_new
