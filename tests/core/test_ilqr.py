@@ -505,3 +505,32 @@ def test_dispatch_through_solve_and_option_errors(paper_scenario: Scenario) -> N
     # Vector form helpers agree with the trajectory tables.
     z0 = to_vector(result.trajectory.q[0], result.trajectory.X[0])
     assert np.allclose(z0[:2], sc.q0) and np.allclose(z0[2:], sc.X0.T.ravel())
+
+
+def test_sigma_min_curvature_is_the_convex_part_of_the_size_bound_hessian() -> None:
+    """``−∇²σmin(X)`` (central differences) minus the kept part is NSD; the kept part is PSD."""
+    from ellipsoid_ros.core.ilqr import _sigma_min_curvature
+
+    rng = np.random.default_rng(11)
+    for n in (2, 3):
+        X = rng.normal(size=(n, n))
+        z0, eps = X.T.ravel(), 1e-4  # vec X, columns stacked
+
+        def smin(z: np.ndarray, n: int = n) -> float:
+            return float(np.linalg.svd(z.reshape(n, n).T, compute_uv=False)[-1])
+
+        E = np.eye(n * n) * eps
+        fd = np.array(
+            [
+                [
+                    (smin(z0 + a + b) - smin(z0 + a - b) - smin(z0 - a + b) + smin(z0 - a - b))
+                    / (4 * eps * eps)
+                    for b in E
+                ]
+                for a in E
+            ]
+        )
+        kept = _sigma_min_curvature(X[None])[0]
+        assert np.linalg.eigvalsh(kept).min() >= -1e-12
+        assert np.linalg.eigvalsh(-fd - kept).max() <= 1e-5 * (1.0 + np.abs(fd).max())
+        assert np.linalg.matrix_rank(kept, tol=1e-9) == n - 1  # one stretching direction per other axis
