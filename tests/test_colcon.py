@@ -120,5 +120,5 @@ def test_installed_node_starts_from_the_share_config(install_base: Path) -> None
             code = process.wait()
     reader.join(5.0)
     text = "".join(lines)
-    assert "planning with method 'paper'" in text and "phase: holding" in text, text
+    assert "planning with method 'constrained'" in text and "phase: holding" in text, text
     assert code == 0, text

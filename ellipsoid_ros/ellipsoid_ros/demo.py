@@ -86,6 +86,24 @@ def _params_file(executable: str) -> Path | None:
     return path.resolve() if path.exists() else None
 
 
+def planner_method(scenario: Scenario, method: str | None) -> str:
+    """The method the demo's planner plans with: ``method``, else ``planner.yaml``'s, else the scenario's."""
+    if method is not None:
+        return method
+    path = _params_file("planner")
+    if path is not None:
+        import yaml
+
+        try:
+            data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+            value = data["ellipsoid_planner"]["ros__parameters"].get("method")
+        except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+            value = None  # the planner itself reports a broken parameter file
+        if isinstance(value, str):
+            return value
+    return scenario.method
+
+
 def demo_nodes(scenario_path: Path, method: str | None, run_dir: Path, record: str | None) -> list[NodeSpec]:
     """The processes of the demo, in start order (subscribers before publishers)."""
     scenario = str(scenario_path.resolve())
@@ -440,7 +458,8 @@ def run_demo(
         The run folder (default ``runs/<UTC timestamp>``); logs and figures go there,
         and the recording when the recorder is part of the demo.
     method : ``"paper"`` or ``"constrained"``, optional
-        Overrides the scenario's method (the planner's ``method`` parameter).
+        The planner's ``method`` parameter; by default ``config/planner.yaml``'s (constrained),
+        or the scenario's if that file sets none.
     timeout : float
         Seconds before giving up on the manoeuvre.
     """
@@ -472,7 +491,7 @@ def run_demo(
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
     specs = demo_nodes(path, method, run_dir, record)
     print(
-        f"ellipsoid demo: {scenario.name} ({method or scenario.method}), "
+        f"ellipsoid demo: {scenario.name} ({planner_method(scenario, method)}), "
         f"{len(specs)} nodes in ROS domain {os.environ['ROS_DOMAIN_ID']}, run folder {run_dir}",
         flush=True,
     )

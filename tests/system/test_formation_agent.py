@@ -265,12 +265,31 @@ def test_with_the_real_planner_killing_it_makes_the_agent_hold_and_a_restart_rec
         lambda: len(setpoints) >= 20 and len(goals) >= 20, 30, "setpoints and goals from the planner"
     )
 
+    def holding(since: float) -> bool:
+        """The planner's diagnostics received after ``since`` (monotonic) say it holds the target.
+
+        Then its container no longer moves. (The goals are checked against the setpoints this probe
+        received; while the container moves, a setpoint the probe missed under load would leave the
+        goal set made from it unmatched.)
+        """
+        for received in reversed(probe.received.get("diagnostics", [])):
+            if received.t < since:
+                return False
+            for name, status in statuses(received.msg).items():
+                if name.endswith(": planner"):
+                    return status[2].get("phase") == "holding"
+        return False
+
     def following(since: int) -> bool:
         """Every goal set after index ``since`` lies, with its spheres, in a container the planner sent."""
         containers = [cv.ellipsoid_from_pose_covariance(r.msg, 2, "map") for r in setpoints[-300:]]
         sets = [cv.points_from_pose_array(r.msg, 2, "map") for r in goals[since:]]
         return all(any(balls_inside(g, q, X, RHO) for q, X in containers) for g in sets)
 
+    started = time.monotonic()
+    probe.wait_for(lambda: holding(started), 30, "the planner holding the target")
+    n = len(goals)
+    probe.wait_for(lambda: len(goals) >= n + 10, 5, "goals while the planner holds")
     assert following(len(goals) - 10)
     planner.kill()  # SIGKILL: no goodbye
     probe.wait_for(
@@ -285,6 +304,7 @@ def test_with_the_real_planner_killing_it_makes_the_agent_hold_and_a_restart_rec
     np.testing.assert_array_equal(cv.points_from_pose_array(goals[-1].msg, 2), held)
 
     n_setpoints = len(setpoints)
+    restarted = time.monotonic()
     start_node("planner", CONFIG / "planner.yaml", label="planner_again")
     probe.wait_for(
         lambda: (s := last_status(probe, "formation_agent: setpoint")) and s[2]["holding"] == "false",
@@ -292,6 +312,7 @@ def test_with_the_real_planner_killing_it_makes_the_agent_hold_and_a_restart_rec
         "resume",
     )
     probe.wait_for(lambda: len(setpoints) >= n_setpoints + 20, 10, "setpoints from the new planner")
+    probe.wait_for(lambda: holding(restarted), 30, "the new planner holding")
     n = len(goals)
     probe.wait_for(lambda: len(goals) >= n + 10, 5, "goals after the restart")
     assert following(n)

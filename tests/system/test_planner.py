@@ -369,8 +369,10 @@ def test_switching_to_the_constrained_method_replans_from_the_current_state(
     scenario_path = write_scenario(tmp_path, time={"t0": 0.0, "t1": 20.0, "steps": 400},
                                    weights={"alpha": 400.0, "beta": 400.0})  # fmt: skip
     watch.publish("obstacles", obstacle_array())
-    planner = start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "start_wait": 0.0})
+    parameters = {"scenario": str(scenario_path), "start_wait": 0.0, "method": "paper"}
+    planner = start_node("planner", PLANNER_YAML, parameters)
     watch.wait_for(lambda: planner_status(watch).get("phase") == "moving", 30.0, "a first plan")
+    assert planner_status(watch)["method"] == "paper"
     (result,) = watch.set_parameters("ellipsoid_planner", {"method": "constrained"})
     assert result.successful
     status = watch.wait_for(
