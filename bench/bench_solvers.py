@@ -389,22 +389,35 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     else:
         warm_guess = guess
         warm_source = "cold initial guess (project solver not available)"
-    perturbations = [("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems)]
+    perturbations = [
+        ("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems, warm_guess)
+    ]
     case["warm"] = []
     if scenario.n == 2:
         try:
-            perturbations.append(("obstacle added near the path", bsc.added_obstacle(scenario), None))
+            added = bsc.added_obstacle(scenario)
+            perturbations.append(("obstacle added near the path", added, None, warm_guess))
         except RuntimeError as exc:  # no free place (dense obstacle sets): say so in the table
             case["warm_skipped"] = str(exc)
-    for label, perturbed, reuse in perturbations:
+    if previous is not None:
+        # What the planner does between replans: the same problem from a later state on the plan.
+        shifted, tail = bsc.shifted(scenario, previous.trajectory, SHIFT_STEPS)
+        perturbations.append((f"replan {SHIFT_STEPS} steps in (time shift)", shifted, None, tail))
+    for label, perturbed, reuse, start in perturbations:
         entry: dict[str, Any] = {"perturbation": label, "initial_guess": warm_source}
-        entry["ipopt"] = _ipopt_runs(perturbed, warm_guess, repeats, dict(reuse) if reuse else None)
+        entry["ipopt"] = _ipopt_runs(perturbed, start, repeats, dict(reuse) if reuse else None)
         if solve_constrained is not None:
             project, _ = _project_run(solve_constrained, perturbed, repeats, warm_start=previous)
             entry["project"] = project
             entry["compare"] = _compare(project, entry["ipopt"])
+            # The same perturbed problem solved cold, for the warm start's own gain.
+            entry["project_cold"], _ = _project_run(solve_constrained, perturbed, repeats)
         case["warm"].append(entry)
     return case
+
+
+#: Steps into the plan at which the time-shift warm start replans (a fifth of N = 100).
+SHIFT_STEPS = 20
 
 
 #: Cases of the constrained bench run from a cold start only (see :func:`bench_constrained`).

@@ -370,7 +370,46 @@ def _constrained_section(data: Any) -> list[str]:
         else ""
     )
     lines += ["", f"Cold initial guess (both solvers): {'; '.join(sorted(guesses))}.{same}", ""]
+    lines += _warm_against_cold(data)
     return lines
+
+
+def _warm_against_cold(data: Any) -> list[str]:
+    """The project's warm starts against its own cold solve of the same perturbed problem."""
+    rows = []
+    for case in data["cases"]:
+        for entry in case.get("warm", []) if "error" not in case else []:
+            warm, cold = entry.get("project", {}), entry.get("project_cold", {})
+            if not warm.get("time_s") or not cold.get("time_s"):
+                continue
+            cost = (
+                f"{(warm['cost'] / cold['cost'] - 1.0) * 100:+.3f} %"
+                if warm.get("cost") and cold.get("cost")
+                else "—"
+            )
+            certified = " / ".join("yes" if r.get("certified") else "no" for r in (warm, cold))
+            rows.append(
+                f"| {case['name']} | {entry['perturbation']} | "
+                f"{_ms(warm['time_s'])} / {warm.get('iterations')} | "
+                f"{_ms(cold['time_s'])} / {cold.get('iterations')} | "
+                f"{_x(cold['time_s'] / warm['time_s'])} | {cost} | {certified} |"
+            )
+    if not rows:
+        return []
+    return [
+        "### Warm starts against a cold solve of the same problem (project)",
+        "",
+        "The perturbed problem of each warm row above, solved by the project warm (from its previous "
+        "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers only "
+        "while the constraints they hold are still the active ones (a time shift), otherwise it starts "
+        "from the previous controls alone (`core.ilqr.ConstrainedOptions.warm_multiplier_violation`).",
+        "",
+        "| case | perturbation | warm ms / it | cold ms / it | cold / warm time | warm cost vs cold | "
+        "certified warm / cold |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def _scaling_section(data: Any) -> list[str]:

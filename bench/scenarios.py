@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from ellipsoid_ros.core.results import Trajectory
 from ellipsoid_ros.core.scenario import Obstacle, Scenario, scenario_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
@@ -233,3 +234,26 @@ def describe(scenario: Scenario) -> dict[str, Any]:
         "obstacles": len(scenario.obstacles),
         "method": scenario.method,
     }
+
+
+def shifted(scenario: Scenario, trajectory: Trajectory, k: int) -> tuple[Scenario, Trajectory]:
+    """The replan ``k`` steps in: the problem from ``trajectory``'s state at step ``k`` on (same ``t1``,
+    obstacles where they are then), and the tail of ``trajectory`` as its initial guess."""
+    t_k = float(trajectory.t[k])
+    obstacles = tuple(
+        Obstacle(
+            center=ob.center_at(t_k, scenario.t0),
+            configuration=ob.configuration,
+            velocity=ob.velocity,
+            gamma=ob.gamma,
+            name=ob.name,
+        )
+        for ob in scenario.obstacles
+    )
+    later = scenario.replace(
+        t0=t_k, steps=scenario.steps - k, q0=trajectory.q[k], X0=trajectory.X[k], obstacles=obstacles
+    )
+    tail = Trajectory(
+        t=trajectory.t[k:], q=trajectory.q[k:], X=trajectory.X[k:], u=trajectory.u[k:], U=trajectory.U[k:]
+    )
+    return later, tail

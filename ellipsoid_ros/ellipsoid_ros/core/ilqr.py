@@ -1411,8 +1411,13 @@ def _unconstrained_controls(P: _Problem) -> FloatArray:
     return _rollout(bare, z, w, bw, 1.0)[1]
 
 
-def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: FloatArray) -> FloatArray:
-    """Tightened values of (4)–(6) at states ``q (K, n)``, ``X (K, n, n)`` at times ``t``: ``(K, nb + 2)``."""
+def _state_constraint_values(
+    P: _Problem, q: FloatArray, X: FloatArray, t: FloatArray, l0: FloatArray | None = None
+) -> FloatArray:
+    """Tightened values of (4)–(6) at states ``q (K, n)``, ``X (K, n, n)`` at times ``t``: ``(K, nb + 2)``.
+
+    ``l0 (K, nb, n)``: starting directions of the signed distances (those of a nearby point).
+    """
     n, nb = P.n, P.nb
     K = q.shape[0]
     out = np.full((K, nb + 2), -np.inf)
@@ -1424,6 +1429,7 @@ def _state_constraint_values(P: _Problem, q: FloatArray, X: FloatArray, t: Float
             q_b.reshape(-1, n),
             np.tile(P.Q_b, (K, 1, 1)),
             P.delta + P.margin,
+            None if l0 is None else l0.reshape(-1, n),
         )
         out[:, :nb] = c.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
@@ -1468,7 +1474,10 @@ def _refinement_points(
     qf = np.einsum("fab,kb->kfa", A_f, q[near]) + np.einsum("fab,kb->kfa", B_f, u[near])
     Xf = np.einsum("fab,kbc->kfac", A_f, X[near]) + np.einsum("fab,kbc->kfac", B_f, U[near])
     tf = P.t[near][:, None] + P.h * fractions[None, :]
-    cf = _state_constraint_values(P, qf.reshape(-1, n), Xf.reshape(-1, n, n), tf.ravel()).reshape(
+    # Each fine point starts its signed distances from the maximisers of the check point before it.
+    check = np.minimum(near[:, None] * S + np.arange(F + 1)[None, :] // fine, P.C - 1)
+    l0 = values.obstacle_l[check.ravel()] if P.nb else None
+    cf = _state_constraint_values(P, qf.reshape(-1, n), Xf.reshape(-1, n, n), tf.ravel(), l0).reshape(
         near.size, F + 1, -1
     )
     left, mid, right = cf[:, :-2], cf[:, 1:-1], cf[:, 2:]
@@ -1493,7 +1502,8 @@ def _refinement_points(
     A_e, B_e, _ = _intra_step_maps(P, frac)
     qe = np.einsum("eab,eb->ea", A_e, q[steps]) + np.einsum("eab,eb->ea", B_e, u[steps])
     Xe = np.einsum("eab,ebc->eac", A_e, X[steps]) + np.einsum("eab,ebc->eac", B_e, U[steps])
-    ce = _state_constraint_values(P, qe, Xe, P.t[steps] + P.h * frac)
+    l0e = values.obstacle_l[np.minimum(steps * S + np.floor(frac * S).astype(int), P.C - 1)] if P.nb else None
+    ce = _state_constraint_values(P, qe, Xe, P.t[steps] + P.h * frac, l0e)
     keep = np.max(ce, axis=1) > 0.9 * P.margin
     return steps[keep], frac[keep]
 
