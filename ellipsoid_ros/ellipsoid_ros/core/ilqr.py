@@ -1067,7 +1067,8 @@ def solve_constrained(
         initial state for the initial controls; a constrained result also hands over its
         multipliers (mapped by time, rescaled to the new point spacing, obstacles matched by
         name, new ones at zero), its penalties (capped at ``warm_penalty_max``) and the check
-        points its refinement added.
+        points its refinement added, as long as they fit the new problem (see
+        ``warm_multiplier_violation``); otherwise the solve starts from the controls alone.
     initial_controls : (u, U), optional
         Initial controls, shapes ``(N, m)`` and ``(N, m, n)`` (ignored with ``warm_start``).
         The default is the unconstrained optimum (one exact DP step from zero controls).
@@ -1084,9 +1085,12 @@ def solve_constrained(
         ``"penalties"``, ``"gains"`` ``(N, m + mn, n + n²)``, ``"value_gradient"`` ``(N + 1, n + n²)``,
         ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
         tightened violations per kind at the check points), ``"outer_iterations"``,
-        ``"warm_started"``, ``"substeps"``, ``"margin"``, ``"target_enforced"``,
-        ``"extra_check_points"``, ``"history"`` (one entry per outer iteration) and, when the
-        target set could not be met and the plan without it is returned, ``"first_attempt"``.
+        ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``, ``"dropped"`` or ``"not used"``),
+        ``"substeps"``, ``"margin"``, ``"target_enforced"``, ``"extra_check_points"``,
+        ``"history"`` (one entry per outer iteration, with its violation and complementarity),
+        ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` (iterations of
+        an attempt given up for the next one) and, when the target set could not be met and the
+        plan without it is returned, ``"first_attempt"``.
         ``"multipliers"`` maps each constraint kind of :data:`KINDS` present to its
         multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
         ``(points,)``, ``control_u``/``control_U`` ``(N,)``, targets scalars), with
