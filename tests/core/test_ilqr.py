@@ -317,6 +317,7 @@ def test_warm_start_from_a_shifted_earlier_solution(
     cold = solve_constrained(shifted)
     assert_safe(shifted, warm)
     assert warm.details["warm_started"] and not cold.details["warm_started"]
+    assert warm.details["warm_multipliers"] == "kept" and cold.details["warm_multipliers"] == "not used"
     # Bellman: the tail of the optimum is optimal for the tail problem, with the same multipliers.
     assert warm.iterations < cold.iterations
     assert warm.iterations <= 2
@@ -361,15 +362,10 @@ def test_warm_start_of_a_moving_obstacle_scenario_shifted_in_time() -> None:
     assert np.allclose(warm.trajectory.q, tr.q[k:], atol=1e-5)
 
 
-def test_warm_start_keeps_the_multipliers_of_a_time_shift_and_drops_those_of_a_changed_active_set(
+def test_warm_start_drops_the_multipliers_of_a_changed_active_set(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
-    k = 20
     tr = paper_result.trajectory
-    shifted = paper_scenario.replace(
-        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
-    )
-    assert solve_constrained(shifted, warm_start=paper_result).details["warm_multipliers"] == "kept"
     # An obstacle across the previous path: its multipliers belong to another active set.
     rock = paper_scenario.obstacles[0]
     crossing = Obstacle(
