@@ -351,6 +351,7 @@ def _project_run(
         "iterations": int(result.iterations),
         "message": result.message,
         "own_cost": float(result.cost),
+        "warm_multipliers": result.details.get("warm_multipliers"),
         **judged,
     }, result
 

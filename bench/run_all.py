@@ -392,7 +392,8 @@ def _warm_against_cold(data: Any) -> list[str]:
                 f"| {case['name']} | {entry['perturbation']} | "
                 f"{_ms(warm['time_s'])} / {warm.get('iterations')} | "
                 f"{_ms(cold['time_s'])} / {cold.get('iterations')} | "
-                f"{_x(cold['time_s'] / warm['time_s'])} | {cost} | {certified} |"
+                f"{_x(cold['time_s'] / warm['time_s'])} | {cost} | {certified} | "
+                f"{warm.get('warm_multipliers') or '— (not recorded)'} |"
             )
     if not rows:
         return []
@@ -401,12 +402,14 @@ def _warm_against_cold(data: Any) -> list[str]:
         "",
         "The perturbed problem of each warm row above, solved by the project warm (from its previous "
         "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers only "
-        "while the constraints they hold are still the active ones (a time shift), otherwise it starts "
-        "from the previous controls alone (`core.ilqr.ConstrainedOptions.warm_multiplier_violation`).",
+        "while the constraints they hold are still the active ones, otherwise it starts from the previous "
+        "controls alone (`core.ilqr.ConstrainedOptions.warm_multiplier_violation`); the last column is "
+        'the solver\'s `details["warm_multipliers"]` (recorded since the run after 12:00 UTC; '
+        "`tests/core/test_ilqr.py` checks kept after a time shift, dropped after an added obstacle).",
         "",
         "| case | perturbation | warm ms / it | cold ms / it | cold / warm time | warm cost vs cold | "
-        "certified warm / cold |",
-        "|---|---|---|---|---|---|---|",
+        "certified warm / cold | multipliers |",
+        "|---|---|---|---|---|---|---|---|",
         *rows,
         "",
     ]

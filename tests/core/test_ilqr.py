@@ -380,11 +380,34 @@ def test_warm_start_drops_the_multipliers_of_a_changed_active_set(
     # wedged between the two obstacles; the warm start keeps the previous way round.)
 
 
-def test_converged_solution_leaves_no_multiplier_on_an_inactive_constraint(paper_result: SolveResult) -> None:
-    """Complementarity: ``Σ λ max(−c, 0)`` is below its tolerance when the solver says converged."""
+def test_converged_solution_leaves_no_multiplier_on_an_inactive_constraint(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    """Complementarity, recomputed outside the solver: the reported multipliers times the slack of
+    their constraints (clearance by :func:`signed_distances`, at the exact intra-step states of the
+    reported check times, and the controls) add up to no more than the tolerance."""
+    sc, tr, details = paper_scenario, paper_result.trajectory, paper_result.details
+    mult, margin = details["multipliers"], details["margin"]
     assert paper_result.converged
-    last = paper_result.details["history"][-1]
-    assert last["complementarity"] <= 1e-7 * (1.0 + abs(paper_result.details["objective"]))
+    check_t = np.asarray(mult["check_times"])
+    k = np.minimum(((check_t - sc.t0) / sc.h + 1e-9).astype(int), sc.steps - 1)
+    gap = 0.0
+    for t, step, lam in zip(check_t, k, mult["obstacle"][:, 0], strict=True):
+        if lam <= 0.0 or t <= sc.t0:
+            continue
+        A_s, B_s = discretize(sc.A, sc.B, float(t - tr.t[step]))
+        q = A_s @ tr.q[step] + B_s @ tr.u[step]
+        X = A_s @ tr.X[step] + B_s @ tr.U[step]
+        rock = sc.obstacles[0]
+        centre = rock.center_at(float(t), sc.t0)
+        sd = float(
+            signed_distances(q[None], (X @ X.T)[None], centre[None], rock.configuration[None]).values[0]
+        )
+        gap += lam * max(sd - (sc.constraints.delta + margin), 0.0)
+    c_u = (np.sum(tr.u**2, axis=1) - sc.constraints.mu**2) / (2 * sc.constraints.mu) + margin
+    gap += float(np.sum(np.asarray(mult["control_u"]) * np.maximum(-c_u, 0.0)))
+    assert np.count_nonzero(mult["obstacle"]) > 0  # the clearance is active somewhere
+    assert gap <= 1e-7 * (1.0 + abs(details["objective"])) + 1e-9
 
 
 def test_exact_obstacle_hessian_option_also_certifies(paper_scenario: Scenario) -> None:
@@ -528,5 +551,40 @@ def test_sigma_min_curvature_is_the_convex_part_of_the_size_bound_hessian() -> N
         )
         kept = _sigma_min_curvature(X[None])[0]
         assert np.linalg.eigvalsh(kept).min() >= -1e-12
-        assert np.linalg.eigvalsh(-fd - kept).max() <= 1e-5 * (1.0 + np.abs(fd).max())
+        rest = -fd - kept
+        assert np.linalg.eigvalsh(rest).max() <= 1e-5 * (1.0 + np.abs(fd).max())
         assert np.linalg.matrix_rank(kept, tol=1e-9) == n - 1  # one stretching direction per other axis
+        # Exactly the convex part: on the stretching directions nothing of the Hessian is left over.
+        e, V = np.linalg.eigh(kept)
+        stretch = V[:, e > 1e-9]
+        assert np.abs(stretch.T @ rest @ stretch).max() <= 1e-6 * (1.0 + np.abs(fd).max())
+
+
+def test_a_failing_warm_start_falls_back_to_the_controls_alone_and_then_cold(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    """Budgets too small to converge: kept multipliers (1 iteration), controls alone (2), cold (2)."""
+    k = 20
+    tr = paper_result.trajectory
+    shifted = paper_scenario.replace(
+        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
+    )
+    result = solve_constrained(
+        shifted,
+        warm_start=paper_result,
+        warm_iterations=1,
+        max_iterations=2,
+        certify_result=False,
+        enforce_target=False,
+    )
+    assert not result.converged
+    assert result.details["warm_multipliers_abandoned_after"] == 1
+    assert result.details["warm_start_abandoned_after"] == 1 + 2  # both warm attempts
+    assert result.details["warm_multipliers"] == "not used"  # the cold solve's result is returned
+    assert result.iterations == 1 + 2 + 2
+
+
+def test_warm_start_options_are_validated(paper_scenario: Scenario) -> None:
+    for name in ("complementarity_tolerance", "warm_multiplier_violation"):
+        with pytest.raises(ScenarioError, match=name):
+            solve_constrained(paper_scenario, **{name: -1.0})

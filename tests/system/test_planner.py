@@ -51,9 +51,9 @@ def write_scenario(folder: Path, name: str = "stretched", target: bool = True, *
         "constraints": {"mu": 12.0, "nu": 5.0, "r_min": 0.2, "r_max": 0.7, "delta": 0.05},
         "weights": {"alpha": 9.0, "beta": 9.0, "gamma_obstacle": 6.0, "lambda_center": 1000.0,
                     "lambda_shape": 1000.0},
-        "method": "paper",
         "integrator": "zoh",
     }  # fmt: skip
+    # No "method": config/planner.yaml sets it (constrained); tests that need the paper method say so.
     if not target:
         del data["target"]
     data.update(changes)

@@ -23,13 +23,14 @@ augmented Lagrangian ``J + Σ (λ c + ρ c² / 2)`` over the constraints that ar
 a positive multiplier, with Gauss–Newton Hessians of the constraint terms plus the convex
 curvature of the support terms ``‖Xᵀ l‖``, of ``λmax(X Xᵀ)`` and of ``−σmin(X)``, a
 Levenberg–Marquardt regularised backward pass and an Armijo line search in the forward pass
-(which also keeps ``det X > 0``, and goes past the full step while that gains much more than
-the model predicts). The outer loop stops when the violation is below the tolerance and the
-multipliers have let go of every inactive constraint (complementarity). After convergence,
-points where a state constraint peaks between the check points are located on a finer grid
-(parabolic interpolation) and added, and the solve continues. The cost and the dynamics are
-quadratic and linear, so with no active constraint one iLQR step is the exact discrete DP (MATH
-§5b), i.e. the paper method with ``γ_b = 0`` and ``zoh``.
+(which also keeps ``det X > 0``; after a full step that gained over 1.5 times the model's
+prediction, it doubles the step while the merit keeps falling, up to 8). The outer loop stops
+when the violation is below the tolerance and the multipliers have let go of every inactive
+constraint (complementarity). After convergence, points where a state constraint peaks between
+the check points are located on a finer grid (parabolic interpolation) and added, and the solve
+continues. The cost and the dynamics are quadratic and linear, so with no active constraint one
+iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method with ``γ_b = 0`` and
+``zoh``.
 
 Size bounds act on the extreme eigenvalues of ``Q`` (``∂λ/∂X = 2 v vᵀ X``), the clearance
 on the exact signed distance of MATH §3 (:func:`.constraints.obstacle_constraint`).
@@ -115,8 +116,9 @@ class ConstrainedOptions:
         iLQR iterations at most per outer iteration (then the multipliers are updated).
     warm_iterations : int
         Budget of a warm-started solve that took the multipliers over; if it has not converged
-        by then, the solve starts again from the warm start's controls alone, and if that
-        fails too, cold (``details["warm_start_abandoned_after"]`` says so).
+        by then, the solve starts again from the warm start's controls alone (with the full
+        ``max_iterations``), and if that fails too, cold (``details["warm_start_abandoned_after"]``
+        says so): a warm start that fails costs at most two full solves more than a cold one.
     penalty_initial, penalty_scaling, penalty_max : float
         ``ρ`` at the start, its growth factor ``φ`` and its cap.
     inner_tolerance : float
@@ -136,11 +138,12 @@ class ConstrainedOptions:
         convex curvature of the support term in ``X``; ``"exact"``: plus the curvature of the
         obstacle's boundary (:func:`.constraints.signed_distance_hessian`), which is negative
         semidefinite in ``c``. Measured (``bench/scenarios.py``, cold): exact takes more
-        iterations (paper 28 against 20, 3-D 109 against 50), since the indefinite stage
+        iterations (paper 28 against 20, 3-D 53 against 43), since the indefinite stage
         Hessians it makes need regularisation, so it is not the default.
     warm_multiplier_violation : float
         The multipliers are taken over only when the warm start's controls, rolled out in the
-        new problem, violate no constraint by more than this (length units, tightened) and
+        new problem, violate no constraint by more than this (tightened, in each constraint's
+        scaling of :mod:`.constraints`, length units near the bounds) and
         the constraints that carry the multipliers are still active, to this much on average
         (weighted by the multipliers). Otherwise the active set has changed (an obstacle moved
         onto the path or away from it, or added): the old multipliers and their stiff
@@ -606,6 +609,9 @@ def _norm_curvature(l: FloatArray, X: FloatArray, weight: FloatArray) -> FloatAr
         np.add.at(out, ci, terms)
     return out
 
+
+#: Regularisation (relative to the stage Hessians' scale) beyond which a backward pass is given up.
+_REG_LIMIT = 1e12
 
 #: Violation (length units) above which the σmin curvature's penalty weight stops growing.
 _CURVATURE_VIOLATION = 1e-3
@@ -1085,7 +1091,8 @@ def solve_constrained(
         ``"penalties"``, ``"gains"`` ``(N, m + mn, n + n²)``, ``"value_gradient"`` ``(N + 1, n + n²)``,
         ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
         tightened violations per kind at the check points), ``"outer_iterations"``,
-        ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``, ``"dropped"`` or ``"not used"``),
+        ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``; ``"dropped"`` when they did not fit;
+        ``"none"`` when the warm start had none or ``warm_multipliers=False``; ``"not used"``),
         ``"substeps"``, ``"margin"``, ``"target_enforced"``, ``"extra_check_points"``,
         ``"history"`` (one entry per outer iteration, with its violation and complementarity),
         ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` (iterations of
@@ -1117,6 +1124,9 @@ def solve_constrained(
     opts = ConstrainedOptions(**options)
     if opts.substeps < 1:
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
+    for name in ("complementarity_tolerance", "warm_multiplier_violation"):
+        if not getattr(opts, name) >= 0.0:
+            raise ScenarioError(f"constrained method: {name} must be >= 0, got {getattr(opts, name)}")
     if opts.obstacle_hessian not in ("gauss-newton", "exact"):
         raise ScenarioError(
             "constrained method: obstacle_hessian must be 'gauss-newton' or 'exact', "
@@ -1221,7 +1231,7 @@ def _solve(
         w = to_vector(u0, U0)
     else:
         w = _break_symmetry(P, _unconstrained_controls(P))
-    warm_multipliers = "not used" if warm_start is None else "kept" if mult is not None else "dropped"
+    warm_multipliers = "not used" if warm_start is None else "kept" if mult is not None else "none"
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
@@ -1245,7 +1255,8 @@ def _solve(
     inner_ok = False
     previous_viol: dict[str, float] = {}
     refinements = 0
-    while outer < opts.max_outer and iterations < limit:
+    no_model = False
+    while outer < opts.max_outer and iterations < limit and not no_model:
         outer += 1
         # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
         inner_ok = False
@@ -1264,9 +1275,12 @@ def _solve(
                 break
             der = _derivatives(P, z, w, values, mult)
             bw = _backward(P, der, reg)
-            while bw is None:
+            while bw is None and reg < _REG_LIMIT * (1.0 + _hessian_scale(der)):
                 reg = max(1e-8, 10 * reg)
                 bw = _backward(P, der, reg)
+            if bw is None:
+                no_model = True  # not positive definite at any regularisation (NaN in the data)
+                break
             iterations += 1
             last_bw = bw
             expected = -(bw.dV1 + bw.dV2)
@@ -1284,11 +1298,12 @@ def _solve(
                     accepted = True
                     break
                 step *= 0.5
-            if accepted and step == 1.0:
+            if accepted and step == 1.0 and merit - merit_new > 1.5 * -(bw.dV1 + bw.dV2):
                 # A full step that gained much more than the model predicted: the model's curvature
                 # is too high along it (Gauss–Newton terms of constraints the step leaves behind), so
-                # try further along the same line, which is exact to extend (linear dynamics).
-                while merit - merit_new > 1.5 * -(step * bw.dV1 + step * step * bw.dV2) and step < 8.0:
+                # double the step while the merit keeps falling, up to 8 (exact to extend along the
+                # line, the dynamics being linear).
+                while step < 8.0:
                     z_try = z + 2.0 * (z_new - z)
                     w_try = w + 2.0 * (w_new - w)
                     values_try = _values(P, z_try, w_try, values_new.obstacle_l, mult.obstacle > 0)
@@ -1353,7 +1368,16 @@ def _solve(
     # Final gains: the backward pass at the final trajectory and multipliers.
     der = _derivatives(P, z, w, values, mult)
     final_bw = _backward(P, der, 0.0) or _backward(P, der, max(reg, 1e-8)) or last_bw
-    assert final_bw is not None
+    if final_bw is None:  # no model at all: open-loop gains, and the result says it did not converge
+        final_bw = _Backward(
+            K=np.zeros((P.N, P.nw, P.nz)),
+            d=np.zeros((P.N, P.nw)),
+            Vz=np.zeros((P.N + 1, P.nz)),
+            Vzz=np.zeros((P.N + 1, P.nz, P.nz)),
+            dV1=0.0,
+            dV2=0.0,
+        )
+        converged = False
     elapsed = time.perf_counter() - start
     result = _result(
         P, opts, z, w, values, mult, final_bw, converged, iterations, outer, history, elapsed, warm_start
@@ -1537,7 +1561,10 @@ def _multipliers_fit(P: _Problem, v: _Values, mult: _Multipliers, slack: float) 
     """The multipliers' constraints are still active along ``v`` (to ``slack`` on average), none violated."""
     if max(v.violations(P).values(), default=0.0) > slack:
         return False
-    weight = sum(float(np.sum(getattr(mult, kind))) for kind in P.kinds)
+    weight = 0.0
+    for kind in P.kinds:
+        lam = np.asarray(getattr(mult, kind))
+        weight += float(np.sum(lam[1:] if kind in ("size_max", "size_min", "obstacle") else lam))
     return weight <= 0.0 or _complementarity_gap(P, v, mult) <= slack * weight
 
 
