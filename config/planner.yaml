@@ -9,7 +9,7 @@ ellipsoid_planner:
     scenario: config/scenarios/paper_obstacle.yaml
     # frame_id: map                 # frame of every message in and out (default: the scenario's)
     # paper | constrained. The constrained method enforces (3)-(6) and certifies each plan
-    # (a solve takes 0.1-0.5 s in 2-D on 2 cores); without this line, the scenario's.
+    # (a solve takes 0.1-0.7 s in 2-D on 2 cores); without this line, the scenario's.
     method: constrained
     # integrator: zoh               # euler | zoh | rk4 (default: the scenario's)
     # horizon: 1.0                  # seconds from a new target to its final time (default: t1 - t0)
