@@ -404,8 +404,7 @@ def _warm_against_cold(data: Any) -> list[str]:
         "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers only "
         "while the constraints they hold are still the active ones, otherwise it starts from the previous "
         "controls alone (`core.ilqr.ConstrainedOptions.warm_multiplier_violation`); the last column is "
-        'the solver\'s `details["warm_multipliers"]` (recorded since the run after 12:00 UTC; '
-        "`tests/core/test_ilqr.py` checks kept after a time shift, dropped after an added obstacle).",
+        'the warm solve\'s `details["warm_multipliers"]`.',
         "",
         "| case | perturbation | warm ms / it | cold ms / it | cold / warm time | warm cost vs cold | "
         "certified warm / cold | multipliers |",
