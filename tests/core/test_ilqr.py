@@ -305,14 +305,16 @@ def test_without_active_constraints_it_is_the_paper_method(
 # --------------------------------------------------------------------------- warm start
 
 
+def replan_later(scenario: Scenario, result: SolveResult, k: int) -> Scenario:
+    """The same problem from ``result``'s state at step ``k`` on (same final time): a planner's replan."""
+    tr = result.trajectory
+    return scenario.replace(t0=float(tr.t[k]), steps=scenario.steps - k, q0=tr.q[k], X0=tr.X[k])
+
+
 def test_warm_start_from_a_shifted_earlier_solution(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
-    k = 20
-    tr = paper_result.trajectory
-    shifted = paper_scenario.replace(
-        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
-    )
+    shifted = replan_later(paper_scenario, paper_result, 20)
     warm = solve_constrained(shifted, warm_start=paper_result)
     cold = solve_constrained(shifted)
     assert_safe(shifted, warm)
@@ -564,11 +566,7 @@ def test_a_failing_warm_start_falls_back_to_the_controls_alone_and_then_cold(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
     """Budgets too small to converge: kept multipliers (1 iteration), controls alone (2), cold (2)."""
-    k = 20
-    tr = paper_result.trajectory
-    shifted = paper_scenario.replace(
-        t0=float(tr.t[k]), steps=paper_scenario.steps - k, q0=tr.q[k], X0=tr.X[k]
-    )
+    shifted = replan_later(paper_scenario, paper_result, 20)
     result = solve_constrained(
         shifted,
         warm_start=paper_result,
