@@ -117,6 +117,11 @@ def _judge(scenario: Any, trajectory: Trajectory) -> dict[str, Any]:
 # --------------------------------------------------------------------------- paper method
 
 
+def _largest_differences(a: Any, b: Any) -> dict[str, float]:
+    """Largest absolute differences of two solutions' ``q, X, u, U`` (anything with those arrays)."""
+    return {f"max_abs_{name}": float(np.abs(getattr(a, name) - getattr(b, name)).max()) for name in "qXuU"}
+
+
 def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
     solve_paper = _optional("ellipsoid_ros.core.riccati", "solve_paper")
     if solve_paper is None:
@@ -129,10 +134,7 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
     traj = project.trajectory
     scale = 1.0 + max(float(np.abs(traj.q).max()), float(np.abs(traj.u).max()))
     agreement = {
-        "max_abs_q": float(np.abs(traj.q - compiled.q).max()),
-        "max_abs_X": float(np.abs(traj.X - compiled.X).max()),
-        "max_abs_u": float(np.abs(traj.u - compiled.u).max()),
-        "max_abs_U": float(np.abs(traj.U - compiled.U).max()),
+        **_largest_differences(traj, compiled),
         "cost_rel": abs(project.cost - compiled.cost) / max(1.0, abs(project.cost)),
         "value_rel": abs(float(project.value_at_t0) - compiled.value) / max(1.0, abs(compiled.value)),
     }
@@ -177,10 +179,7 @@ def _paper_case(scenario: Any, repeats: int) -> dict[str, Any]:
     runs = [ipb.solve(problem, x0) for _ in range(max(3, repeats // 10))]
     ipopt = runs[-1]
     ipopt_agreement = {
-        "max_abs_q": float(np.abs(ipopt.q - traj.q).max()),
-        "max_abs_X": float(np.abs(ipopt.X - traj.X).max()),
-        "max_abs_u": float(np.abs(ipopt.u - traj.u).max()),
-        "max_abs_U": float(np.abs(ipopt.U - traj.U).max()),
+        **_largest_differences(ipopt, traj),
         "objective_rel": abs(ipopt.objective - project.cost) / max(1.0, abs(project.cost)),
     }
     t_ipopt = statistics.median(r.ipopt_time_s for r in runs)
