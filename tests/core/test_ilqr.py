@@ -565,21 +565,24 @@ def test_sigma_min_curvature_is_the_convex_part_of_the_size_bound_hessian() -> N
 def test_a_failing_warm_start_falls_back_to_the_controls_alone_and_then_cold(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
-    """Budgets too small to converge: kept multipliers (1 iteration), controls alone (2), cold (2)."""
+    """Budgets too small to converge: kept multipliers (none), controls alone (2 iterations), cold (2).
+
+    (One iteration with the kept multipliers already converges on this shifted problem.)
+    """
     shifted = replan_later(paper_scenario, paper_result, 20)
     result = solve_constrained(
         shifted,
         warm_start=paper_result,
-        warm_iterations=1,
+        warm_iterations=0,
         max_iterations=2,
         certify_result=False,
         enforce_target=False,
     )
     assert not result.converged
-    assert result.details["warm_multipliers_abandoned_after"] == 1
-    assert result.details["warm_start_abandoned_after"] == 1 + 2  # both warm attempts
+    assert result.details["warm_multipliers_abandoned_after"] == 0
+    assert result.details["warm_start_abandoned_after"] == 0 + 2  # both warm attempts
     assert result.details["warm_multipliers"] == "not used"  # the cold solve's result is returned
-    assert result.iterations == 1 + 2 + 2
+    assert result.iterations == 0 + 2 + 2
 
 
 def test_warm_start_options_are_validated(paper_scenario: Scenario) -> None:

@@ -26,11 +26,15 @@ Levenberg–Marquardt regularised backward pass and an Armijo line search in the
 (which also keeps ``det X > 0``; after a full step that gained over 1.5 times the model's
 prediction, it doubles the step while the merit keeps falling, up to 8). The outer loop stops
 when the violation is below the tolerance and the multipliers have let go of every inactive
-constraint (complementarity). After convergence, points where a state constraint peaks between
-the check points are located on a finer grid (parabolic interpolation) and added, and the solve
-continues. The cost and the dynamics are quadratic and linear, so with no active constraint one
-iLQR step is the exact discrete DP (MATH §5b), i.e. the paper method with ``γ_b = 0`` and
-``zoh``.
+constraint (complementarity). Once the violation is small, the first-order multiplier update is
+replaced by Newton (SQP) steps on the KKT conditions (:func:`_newton_steps`): the quadratic
+program of the exact Lagrangian Hessian with the linearised active constraints, solved through
+one batched Riccati sweep and the dual (non-negative least squares) of its small Schur
+complement, which converge quadratically where the multiplier updates converge linearly.
+After convergence, points where a state constraint peaks between the check points are located
+on a finer grid (parabolic interpolation) and added, and the solve continues. The cost and the
+dynamics are quadratic and linear, so with no active constraint one iLQR step is the exact
+discrete DP (MATH §5b), i.e. the paper method with ``γ_b = 0`` and ``zoh``.
 
 Size bounds act on the extreme eigenvalues of ``Q`` (``∂λ/∂X = 2 v vᵀ X``), the clearance
 on the exact signed distance of MATH §3 (:func:`.constraints.obstacle_constraint`).
@@ -39,8 +43,9 @@ Known limits: near the solution, with large penalties, the Gauss–Newton model 
 curvature of the clearance in the container's attitude and the line search can stall a few
 times the tolerance short; the certificate then says "not certified" (it is the judge, the
 solver's own ``converged`` flag only reports its stopping test). An obstacle exactly on the
-unconstrained path is a left/right tie, broken by a small deterministic nudge of the initial
-guess (:func:`_break_symmetry`).
+unconstrained path (or, for a warm start whose multipliers no longer fit, on the previous path)
+is a left/right tie, broken by a small deterministic nudge of the initial guess to the side of
+less total penetration (:func:`_break_symmetry`).
 
 The result's policy is the affine feedback ``w = w_k + K_k (z − z̄(t))`` around the nominal,
 the gains of the last backward pass (the local quadratic model of the value function).
@@ -56,7 +61,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import lapack
+from scipy.linalg import lapack, solve_triangular
+from scipy.optimize import nnls
 
 from .certificate import certify, unchecked_certificate
 from .constraints import (
@@ -153,6 +159,15 @@ class ConstrainedOptions:
         Cap on the penalties taken over from a warm start. The full penalties keep a shifted
         problem at its (Bellman) optimum in one iteration; a lower cap would let the inner
         solve wander off it, since the augmented Lagrangian is only locally convex for large ρ.
+    newton_steps : int
+        Newton (SQP) steps at most after an outer iteration once the violation is below
+        ``newton_violation`` (:func:`_newton_steps`); ``0`` switches them off (the first-order
+        multiplier updates alone, as ALTRO's outer loop). Measured (``bench/scenarios.py``,
+        cold): paper 20 → 10 iterations, 3-D 43 → 19, 1 / 5 / 20 obstacles 31 / 26 / 34 →
+        13 / 9 / 12.
+    newton_violation : float
+        Largest violation (length units) at which the Newton steps are tried; further out the
+        linearised active set is not yet worth a step.
     certify_result : bool
         Run :func:`.certificate.certify` on the result.
     """
@@ -175,6 +190,8 @@ class ConstrainedOptions:
     warm_multipliers: bool = True
     obstacle_hessian: str = "gauss-newton"
     warm_multiplier_violation: float = 1e-3
+    newton_steps: int = 5
+    newton_violation: float = 1e-2
     certify_result: bool = True
 
 
@@ -491,19 +508,22 @@ def _values(
     Qc = np.einsum("kij,klj->kil", Xc, Xc)
     lam_Q, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
     if nb:
-        # Far from an obstacle the ball bound sd ≥ ‖q − q_b‖ − r − r_b (MATH §3, the seed's form) is
-        # enough: such points are inactive by a wide margin and carry no multiplier.
+        # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
+        # margin and carry no multiplier. The bound is the support function's value at the
+        # direction between the centres, sd ≥ ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l) for l = d / ‖d‖
+        # (MATH §3: sd is the maximum over unit l), which is never below the ball bound.
         diff = qc[:, None, :] - P.q_b
+        dist = np.linalg.norm(diff, axis=2)
+        l = diff / np.maximum(dist, 1e-300)[:, :, None]
         bound = (
-            np.linalg.norm(diff, axis=2)
-            - np.sqrt(np.maximum(lam_Q[:, -1], 0.0))[:, None]
-            - np.sqrt(np.linalg.eigvalsh(P.Q_b)[:, -1])[None, :]
+            dist
+            - np.sqrt(np.maximum(np.einsum("kbi,kij,kbj->kb", l, Qc, l), 0.0))
+            - np.sqrt(np.maximum(np.einsum("kbi,bij,kbj->kb", l, P.Q_b, l), 0.0))
         )
         c_obs = P.delta + P.margin - bound
         far = c_obs < -_FAR
         if exact is not None:
             far &= ~exact
-        l = diff / np.maximum(np.linalg.norm(diff, axis=2), 1e-300)[:, :, None]
         ci, bi = np.nonzero(~far)
         if ci.size:
             c_near, _, _, l_near = obstacle_constraint(
@@ -617,7 +637,7 @@ _REG_LIMIT = 1e12
 _CURVATURE_VIOLATION = 1e-3
 
 
-def _sigma_min_curvature(X: FloatArray) -> FloatArray:
+def _sigma_min_curvature(X: FloatArray, exact: bool = False) -> FloatArray:
     """The PSD part of ``−∇²σmin(X)`` in ``vec`` order, ``(K, n², n²)`` for ``X (K, n, n)``.
 
     With ``X = U Σ Vᵀ`` and ``a_ij = u_iᵀ dX v_j``, the second-order term of the smallest singular
@@ -626,6 +646,7 @@ def _sigma_min_curvature(X: FloatArray) -> FloatArray:
     along its thin axis) and ``−(a_1j − a_j1)² / (2 (σ_j + σ_1))`` (concave: turning), and the
     convex part is what the model keeps, as the Gauss–Newton model keeps the support term's. The
     gap ``σ_j − σ_1`` is floored at ``1e-3 (σ_j + σ_1)`` (a round container has no smooth ``σmin``).
+    ``exact``: the concave part too, i.e. the whole ``−∇²σmin`` (for the Newton steps).
     """
     K, n, _ = X.shape
     U, sig, Vt = np.linalg.svd(X)  # descending singular values: the smallest is the last
@@ -637,11 +658,46 @@ def _sigma_min_curvature(X: FloatArray) -> FloatArray:
         s = (v1[:, :, None] * uj[:, None, :] + vj[:, :, None] * u1[:, None, :]).reshape(K, n * n)
         gap = np.maximum(sig[:, j] - sig[:, -1], 1e-3 * (sig[:, j] + sig[:, -1]))
         out += s[:, :, None] * s[:, None, :] / (2.0 * gap)[:, None, None]
+        if exact:
+            r = (vj[:, :, None] * u1[:, None, :] - v1[:, :, None] * uj[:, None, :]).reshape(K, n * n)
+            out -= r[:, :, None] * r[:, None, :] / (2.0 * (sig[:, j] + sig[:, -1]))[:, None, None]
     return out
 
 
-def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Derivatives:
-    """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once)."""
+def _clearance_gradients(l: FloatArray, Xc: FloatArray) -> FloatArray:
+    """Gradients in ``z = (q, vec X)`` of ``δ − sd`` at maximisers ``l (K, nb, n)``, states ``Xc (K, n, n)``.
+
+    ``∂sd/∂q = l`` and ``∂sd/∂X = −l lᵀX / sqrt(lᵀ X Xᵀ l)`` (envelope theorem, MATH §3).
+    """
+    Q = np.einsum("kij,klj->kil", Xc, Xc)
+    root = np.sqrt(np.einsum("kbi,kij,kbj->kb", l, Q, l))
+    lX = np.einsum("kbi,kij->kbj", l, Xc)
+    g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
+    return to_vector(-l, g_X)
+
+
+def _size_gradients(P: _Problem, v: _Values, kind: str) -> FloatArray:
+    """Gradients in ``z`` of the size bounds (4) (``size_max``) or (5) (``size_min``), ``(C, nz)``.
+
+    (4): ``∂λmax/∂X = 2 v vᵀ X`` over ``2 r_max``; (5): ``−∂σmin/∂X = −v vᵀ X / σmin = −u vᵀ``.
+    """
+    scale: float | FloatArray
+    if kind == "size_max":
+        vec, sign, scale = v.V[:, :, -1], 1.0, P.r_max
+    else:
+        vec, sign, scale = v.V[:, :, 0], -1.0, np.maximum(v.sigma[:, 0], 1e-12)[:, None, None]
+    g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, v.Xc)[:, None, :] / scale
+    return to_vector(np.zeros((v.Xc.shape[0], P.n)), g_X)
+
+
+def _derivatives(
+    P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers, exact: bool = False
+) -> _Derivatives:
+    """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once).
+
+    ``exact``: the whole curvature of the clearance and of ``−σmin`` (the Newton steps' model),
+    not only their convex parts.
+    """
     n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
     nz, nw = P.nz, P.nw
     ny = nz + nw
@@ -680,12 +736,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         dual = dual * valid[:, None]
         active = active & (valid[:, None] > 0)
         l = v.obstacle_l
-        Q = np.einsum("kij,klj->kil", Xc, Xc)
-        root = np.sqrt(np.einsum("kbi,kij,kbj->kb", l, Q, l))
-        lX = np.einsum("kbi,kij->kbj", l, Xc)
-        g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
-        g = to_vector(-l, g_X)  # (C, nb, nz)
-        if np.any(dual > 0) and P.exact_obstacle_hessian:
+        g = _clearance_gradients(l, Xc)  # (C, nb, nz)
+        if np.any(dual > 0) and (P.exact_obstacle_hessian or exact):
             # The whole Hessian of δ − sd (MATH §3): the support term's convex curvature in X and
             # the obstacle boundary's curvature in q, which Gauss–Newton would miss.
             ci, bi = np.nonzero(dual > 0)
@@ -711,9 +763,7 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         if not np.any(active):
             continue
         vec = v.V[:, :, col]
-        scale = radius if sign > 0 else np.maximum(v.sigma[:, 0], 1e-12)[:, None, None]
-        g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, Xc)[:, None, :] / scale
-        grads.append(to_vector(np.zeros((C, n)), g_X))
+        grads.append(_size_gradients(P, v, kind))
         duals.append(dual)
         weights.append(np.where(active, rho, 0.0))
         if sign > 0:
@@ -727,7 +777,8 @@ def _derivatives(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
             lam = np.where(active, np.maximum(near, 0.0), 0.0) * valid
             points = np.flatnonzero(lam > 0.0)
             if points.size:
-                np.add.at(curvature, points, lam[points, None, None] * _sigma_min_curvature(Xc[points]))
+                hess = _sigma_min_curvature(Xc[points], exact=exact)
+                np.add.at(curvature, points, lam[points, None, None] * hess)
     if grads:
         G = np.stack(grads, axis=1)  # (C, nc, nz)
         D = np.stack(duals, axis=1)  # (C, nc)
@@ -799,6 +850,7 @@ class _Backward:
     Vzz: FloatArray  # (N + 1, nz, nz)
     dV1: float
     dV2: float
+    Qww: FloatArray | None = None  # (N, nw, nw), with the regularisation
 
 
 def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
@@ -861,6 +913,7 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
         Vzz=np.ascontiguousarray(V_all[:, :, :nz]),
         dV1=dV1,
         dV2=dV2,
+        Qww=Qww + reg * np.eye(nw) if reg else Qww,
     )
 
 
@@ -886,6 +939,304 @@ def _simulate(P: _Problem, w: FloatArray) -> FloatArray:
     for k in range(P.N):
         z[k + 1] = P.Az @ z[k] + P.Bz @ w[k]
     return z
+
+
+# --------------------------------------------------------------------------- active-set Newton steps
+
+#: Active constraints beyond which the Newton step is not tried (its Schur complement is dense).
+_NEWTON_MAX_ROWS = 600
+
+
+@dataclass
+class _Rows:
+    """The active constraints as rows of the stage-wise KKT system.
+
+    Row ``i`` is ``c_i + a_iᵀ δy_{k_i} = 0`` with ``y_k = (z_k, w_k)`` (``z_N`` alone at ``k = N``,
+    the ``w`` part of ``a_i`` zero); ``blocks`` says where each kind's rows are and which
+    multipliers they carry: ``(kind, first row, index into the multiplier array)``.
+    """
+
+    stage: np.ndarray  # (M,) in 0..N
+    a: FloatArray  # (M, nz + nw)
+    c: FloatArray  # (M,)
+    lam: FloatArray  # (M,)
+    blocks: list[tuple[str, int, tuple[np.ndarray, ...]]]
+
+
+def _stage_rows(P: _Problem, points: np.ndarray, g: FloatArray) -> tuple[np.ndarray, FloatArray]:
+    """Stages and ``(z_k, w_k)`` gradients of state constraints at ``points`` (``z`` gradients ``g``)."""
+    N, S, nz = P.N, P.S, P.nz
+    B0 = N * S
+    stage = np.empty(points.size, dtype=int)
+    a = np.zeros((points.size, nz + P.nw))
+    base = points < B0
+    stage[base] = points[base] // S
+    a[base] = np.einsum("kz,kzy->ky", g[base], P.T[points[base] % S])
+    end = points == B0
+    stage[end] = N
+    a[end, :nz] = g[end]
+    extra = points > B0
+    e = points[extra] - B0 - 1
+    stage[extra] = P.extra_k[e]
+    a[extra] = np.einsum("kz,kzy->ky", g[extra], P.extra_T[e])
+    return stage, a
+
+
+def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Rows:
+    """The constraints of the augmented Lagrangian's model (violated or with ``λ > 0``) as KKT rows."""
+    n, m, N, nz = P.n, P.m, P.N, P.nz
+    ny = nz + P.nw
+    stages: list[np.ndarray] = []
+    grads: list[FloatArray] = []
+    values: list[FloatArray] = []
+    lams: list[FloatArray] = []
+    blocks: list[tuple[str, int, tuple[np.ndarray, ...]]] = []
+    rows = 0
+
+    def add(kind: str, index: tuple[np.ndarray, ...], stage: np.ndarray, a: FloatArray) -> None:
+        nonlocal rows
+        blocks.append((kind, rows, index))
+        stages.append(stage)
+        grads.append(a)
+        values.append(np.asarray(getattr(v, kind), dtype=np.float64)[index])
+        lams.append(np.asarray(getattr(mult, kind), dtype=np.float64)[index])
+        rows += stage.size
+
+    for kind in P.kinds:
+        _, _, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), mult.rho[kind])
+        if kind == "obstacle":
+            active[0] = False  # the initial state is fixed
+            ci, bi = np.nonzero(active)
+            if ci.size:
+                g = _clearance_gradients(v.obstacle_l[ci, bi][:, None, :], v.Xc[ci])[:, 0]
+                add(kind, (ci, bi), *_stage_rows(P, ci, g))
+        elif kind in ("size_max", "size_min"):
+            active[0] = False
+            points = np.flatnonzero(active)
+            if points.size:
+                add(kind, (points,), *_stage_rows(P, points, _size_gradients(P, v, kind)[points]))
+        elif kind in ("control_u", "control_U"):
+            steps = np.flatnonzero(active)
+            if steps.size:
+                sl, bound = (slice(0, m), P.mu) if kind == "control_u" else (slice(m, P.nw), P.nu)
+                a = np.zeros((steps.size, ny))
+                a[:, nz + sl.start : nz + sl.stop] = w[steps, sl] / bound
+                add(kind, (steps,), steps, a)
+        elif bool(active):
+            q, X = from_vector(z[-1], n)
+            if kind == "target_center":
+                g = to_vector((q - P.q_T) / P.eps_q, np.zeros((n, n)))
+            else:
+                g = to_vector(np.zeros(n), 2 * (X @ X.T - P.Q_T) @ X / P.eps_Q)
+            a = np.zeros((1, ny))
+            a[0, :nz] = g
+            blocks.append((kind, rows, ()))
+            stages.append(np.array([N]))
+            grads.append(a)
+            values.append(np.array([float(getattr(v, kind))]))
+            lams.append(np.array([float(getattr(mult, kind))]))
+            rows += 1
+    if not stages:
+        return _Rows(np.zeros(0, dtype=int), np.zeros((0, ny)), np.zeros(0), np.zeros(0), [])
+    return _Rows(
+        np.concatenate(stages), np.concatenate(grads), np.concatenate(values), np.concatenate(lams), blocks
+    )
+
+
+def _set_multipliers(mult: _Multipliers, rows: _Rows, lam: FloatArray) -> None:
+    """Write ``lam`` (one per row of ``rows``) into ``mult``."""
+    for i, (kind, first, index) in enumerate(rows.blocks):
+        last = rows.blocks[i + 1][1] if i + 1 < len(rows.blocks) else lam.size
+        if index:
+            array = np.array(getattr(mult, kind), dtype=np.float64)
+            array[index] = lam[first:last]
+            setattr(mult, kind, array)
+        else:
+            setattr(mult, kind, np.asarray(float(lam[first])))
+
+
+def _lq_responses(
+    P: _Problem, bw: _Backward, Rz: FloatArray, Rw: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Minimisers of the backward pass's quadratic model with other linear terms, many at once.
+
+    ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``: column ``j`` is a linear term; returns the
+    minimising ``δz (N + 1, nz, M)`` (``δz_0 = 0``) and ``δw (N, nw, M)``. The model's Hessian
+    and gains are those of ``bw`` (which must be unregularised): ``δw_k = D_k + K_k δz_k`` with
+    ``D_k = −Q_ww⁻¹ (r_w + ℬᵀ v_{k+1})`` and ``v_k = r_z + 𝒜ᵀ v_{k+1} + K_kᵀ (r_w + ℬᵀ v_{k+1})``.
+    """
+    assert bw.Qww is not None
+    N, nz, nw = P.N, P.nz, P.nw
+    M = Rz.shape[2]
+    Az, Bz = P.Az, P.Bz
+    AzT, BzT = np.ascontiguousarray(Az.T), np.ascontiguousarray(Bz.T)
+    Qinv = np.linalg.inv(bw.Qww)
+    KT = np.swapaxes(bw.K, 1, 2)
+    D = np.empty((N, nw, M))
+    v = Rz[N]
+    for k in range(N - 1, -1, -1):
+        Qw = Rw[k] + BzT @ v
+        D[k] = -(Qinv[k] @ Qw)
+        v = Rz[k] + AzT @ v + KT[k] @ Qw
+    dz = np.empty((N + 1, nz, M))
+    dw = np.empty((N, nw, M))
+    dz[0] = 0.0
+    for k in range(N):
+        dw[k] = D[k] + bw.K[k] @ dz[k]
+        dz[k + 1] = Az @ dz[k] + Bz @ dw[k]
+    return dz, dw
+
+
+def _qp_multipliers(G: FloatArray, r: FloatArray, lam: FloatArray) -> FloatArray | None:
+    """The multipliers ``μ ≥ 0`` of the step's QP from its dual, or None if that fails.
+
+    With ``G = J H⁻¹ Jᵀ`` and ``r = c − J H⁻¹ g`` (``g`` the model's gradient, which carries
+    the current multipliers ``λ``), the QP ``min ½ δᵀHδ + gᵀδ`` s.t. ``c + J δ ≤ 0`` has the
+    dual ``min_{μ ≥ 0} ½ (μ − λ)ᵀ G (μ − λ) − (μ − λ)ᵀ r``, a non-negative least-squares
+    problem in ``Lᵀ μ`` for ``G = L Lᵀ`` (near-parallel rows, such as neighbouring check points
+    on one contact, make ``G`` nearly singular; NNLS then picks a subset).
+    """
+    M = G.shape[0]
+    ridge = 1e-10 * max(float(np.trace(G)) / M, 1e-300)
+    try:
+        L = np.linalg.cholesky(G + ridge * np.eye(M))
+    except np.linalg.LinAlgError:
+        return None
+    b = solve_triangular(L, r + G @ lam, lower=True)
+    try:
+        mu, _ = nnls(L.T, b, maxiter=10 * M)
+    except RuntimeError:
+        return None
+    return mu if np.all(np.isfinite(mu)) else None
+
+
+def _total_violation(P: _Problem, v: _Values) -> float:
+    """``Σ max(c, 0)`` over every constraint (the initial state's excepted)."""
+    total = 0.0
+    for kind in P.kinds:
+        c = np.asarray(getattr(v, kind))
+        if kind in ("size_max", "size_min", "obstacle"):
+            c = c[1:]
+        total += float(np.sum(np.maximum(c, 0.0)))
+    return total
+
+
+def _newton_model(
+    P: _Problem, z: FloatArray, w: FloatArray, values: _Values, mult: _Multipliers
+) -> tuple[_Derivatives, _Backward | None]:
+    """The Newton steps' quadratic model and its (unregularised) backward pass.
+
+    The whole curvature of the constraints (:func:`_derivatives` with ``exact``), with the
+    penalties of the model raised a hundredfold up to three times until the backward pass is
+    positive definite: on the set where the active constraints hold, ``ρ c²/2`` does not change
+    the step, but it makes the model convex across that set. If that fails too, the
+    Gauss–Newton model of the augmented-Lagrangian iterations (then the steps converge linearly).
+    """
+    model = dataclasses.replace(mult, rho=dict(mult.rho))
+    for _ in range(4):
+        der = _derivatives(P, z, w, values, model, exact=True)
+        bw = _backward(P, der, 0.0)
+        if bw is not None:
+            return der, bw
+        model.rho = {kind: 100.0 * rho for kind, rho in model.rho.items()}
+    der = _derivatives(P, z, w, values, mult)
+    return der, _backward(P, der, 0.0)
+
+
+def _newton_steps(
+    P: _Problem,
+    z: FloatArray,
+    w: FloatArray,
+    values: _Values,
+    mult: _Multipliers,
+    steps: int,
+    accept: float,
+) -> tuple[FloatArray, FloatArray, _Values, int] | None:
+    """Newton (SQP) steps on the KKT conditions, from the point of an outer iteration.
+
+    Each step solves the quadratic program of the model of :func:`_newton_model` (Hessian ``H``,
+    gradient ``g``, which carries the current multipliers ``λ``) with the linearised
+    constraints ``c + J δ ≤ 0`` of the augmented Lagrangian's active set (violated or carrying
+    a multiplier), the others left out:
+
+    - ``H⁻¹`` applied to ``g`` and to every row of ``J`` is one batched Riccati sweep
+      (:func:`_lq_responses`), which gives the small dense ``G = J H⁻¹ Jᵀ``;
+    - the multipliers ``μ ≥ 0`` come from the dual, a non-negative least-squares problem
+      (:func:`_qp_multipliers`), and the step is ``δ = −H⁻¹ (g + Jᵀ (μ − λ))``. For the rows
+      with ``μ > 0`` this is the step with them as equalities, on which set the penalty terms
+      ``ρ c²/2`` are constant, so the penalties in ``H`` do not change it.
+
+    A step is accepted on the ℓ1 merit ``J + π Σ max(c, 0)`` (``π`` twice the largest
+    multiplier, the step halved up to twice), and the multipliers become ``μ``. Where the
+    augmented-Lagrangian loop converges linearly in its multiplier updates (about halving the
+    violation each time), these steps converge quadratically once the active set is right.
+    The augmented-Lagrangian loop that follows still decides convergence.
+
+    Stops after ``steps`` steps, or after a full step shorter than ``1e-6`` (relative) that
+    leaves the violation below ``accept``. Returns the new point (``mult`` updated in place)
+    and the number of models built, or ``None`` when no step was accepted (``mult`` untouched).
+    """
+    N, nz, nw = P.N, P.nz, P.nw
+    ny = nz + nw
+    taken = 0
+    passes = 0
+    for _ in range(steps):
+        der, bw = _newton_model(P, z, w, values, mult)
+        if bw is None:
+            break
+        rows = _active_rows(P, z, w, values, mult)
+        M = rows.c.size
+        if M == 0 or M > _NEWTON_MAX_ROWS:
+            break
+        passes += 1
+        Rz = np.zeros((N + 1, nz, M + 1))
+        Rw = np.zeros((N, nw, M + 1))
+        Rz[:, :, 0] = der.lz
+        Rw[:, :, 0] = der.lw
+        cols = np.arange(1, M + 1)
+        Rz[rows.stage, :, cols] = rows.a[:, :nz]
+        inner = rows.stage < N
+        Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, nz:]
+        dz, dw = _lq_responses(P, bw, Rz, Rw)
+        Y = np.zeros((N + 1, ny, M + 1))
+        Y[:, :nz] = dz
+        Y[:N, nz:] = dw
+        Sm = np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])  # J δ for every column
+        G = -Sm[:, 1:]
+        G = 0.5 * (G + G.T)  # J H⁻¹ Jᵀ
+        lam_new = _qp_multipliers(G, rows.c + Sm[:, 0], rows.lam)
+        if lam_new is None:
+            break
+        nu = lam_new - rows.lam
+        step_z = dz[:, :, 0] + dz[:, :, 1:] @ nu
+        step_w = dw[:, :, 0] + dw[:, :, 1:] @ nu
+        pi = 2.0 * max(1.0, float(np.max(lam_new)))
+        phi = values.cost + pi * _total_violation(P, values)
+        exact_pairs = mult.obstacle > 0  # pairs evaluated exactly (not by the far bound)
+        for kind, _, index in rows.blocks:
+            if kind == "obstacle":
+                exact_pairs[index] = True
+        accepted = False
+        alpha = 1.0
+        for _ in range(3):
+            z_t = z + alpha * step_z
+            w_t = w + alpha * step_w
+            v_t = _values(P, z_t, w_t, values.obstacle_l, exact_pairs)
+            if v_t.oriented and v_t.cost + pi * _total_violation(P, v_t) < phi:
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            break
+        taken += 1
+        _set_multipliers(mult, rows, rows.lam + alpha * nu)
+        z, w, values = z_t, w_t, v_t
+        small = float(np.max(np.abs(alpha * step_w), initial=0.0)) <= 1e-6 * (1.0 + float(np.max(np.abs(w))))
+        if alpha == 1.0 and small and max(values.violations(P).values(), default=0.0) <= accept:
+            break
+    if taken == 0:
+        return None
+    return z, w, values, passes
 
 
 # --------------------------------------------------------------------------- the policy
@@ -1124,7 +1475,9 @@ def solve_constrained(
     opts = ConstrainedOptions(**options)
     if opts.substeps < 1:
         raise ScenarioError(f"constrained method: substeps must be >= 1, got {opts.substeps}")
-    for name in ("complementarity_tolerance", "warm_multiplier_violation"):
+    if opts.newton_steps < 0:
+        raise ScenarioError(f"constrained method: newton_steps must be >= 0, got {opts.newton_steps}")
+    for name in ("complementarity_tolerance", "warm_multiplier_violation", "newton_violation"):
         if not getattr(opts, name) >= 0.0:
             raise ScenarioError(f"constrained method: {name} must be >= 0, got {getattr(opts, name)}")
     if opts.obstacle_hessian not in ("gauss-newton", "exact"):
@@ -1239,6 +1592,9 @@ def _solve(
     if warm_multipliers == "kept" and not _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
         warm_multipliers = "dropped"  # the active set has changed; see ConstrainedOptions
         mult = _Multipliers.zeros(P, opts.penalty_initial)
+        # An obstacle moved or added onto the previous path is a left/right tie as in a cold start.
+        w = _break_symmetry(P, w)
+        z = _simulate(P, w)
         values = _values(P, z, w, None, None)
     limit = opts.max_iterations
     if warm_multipliers == "kept" and kept_multiplier_budget is not None:
@@ -1352,7 +1708,17 @@ def _solve(
                     continue
             converged = True
             break
-        # ---- outer update: multipliers and penalties
+        # ---- outer update: active-set Newton steps once nearly feasible, else first-order multipliers
+        if opts.newton_steps and inner_ok and max_v <= opts.newton_violation:
+            newton = _newton_steps(P, z, w, values, mult, opts.newton_steps, accept)
+            if newton is not None:
+                z, w, values, passes = newton
+                iterations += passes
+                history[-1]["newton_passes"] = float(passes)
+                viol = values.violations(P)
+                previous_viol = viol
+                merit = _merit(P, values, mult)
+                continue
         _update_multipliers(P, values, mult)
         for kind in P.kinds:
             # Grow the penalty only where the violation did not fall enough (Nocedal & Wright, Alg. 17.4).
@@ -1365,8 +1731,13 @@ def _solve(
                 break
         merit = _merit(P, values, mult)
 
-    # Final gains: the backward pass at the final trajectory and multipliers.
-    der = _derivatives(P, z, w, values, mult)
+    # Final gains: the backward pass at the final trajectory and multipliers, with the active
+    # constraints' penalties at their cap, so that the feedback holds them (the Newton steps leave
+    # the penalties low, where the first-order updates would have raised them).
+    stiff = dataclasses.replace(
+        mult, rho={kind: max(rho, opts.penalty_max) for kind, rho in mult.rho.items()}
+    )
+    der = _derivatives(P, z, w, values, stiff)
     final_bw = _backward(P, der, 0.0) or _backward(P, der, max(reg, 1e-8)) or last_bw
     if final_bw is None:  # no model at all: open-loop gains, and the result says it did not converge
         final_bw = _Backward(
@@ -1393,8 +1764,10 @@ def _hessian_scale(der: _Derivatives) -> float:
 def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     """Nudge an initial guess that runs into an obstacle sideways by about 1 % of the length scale.
 
-    The nudge goes away from the obstacle of the deepest penetration (to the side the path is
-    already off to), and to a fixed side when the path runs exactly through its centre.
+    Of the two sides, the nudge goes to the one where the nudged path penetrates the obstacles
+    less in total (away from a second obstacle beside the first); if that is a tie, away from
+    the obstacle of the deepest penetration (to the side the path is already off to), and to a
+    fixed side when the path runs exactly through its centre.
 
     An obstacle centred on the unconstrained path is a tie (pass left or right); the clearance
     gradient is then symmetric and the solver would squash the container instead of choosing a
@@ -1422,9 +1795,17 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     velocity = 0.02 * scale / T * side
     u_side = np.linalg.lstsq(P.scenario.B, velocity, rcond=None)[0]
     sign = np.where(np.arange(P.N) < P.N // 2, 1.0, -1.0)
-    out = w.copy()
-    out[:, :m] += sign[:, None] * u_side[None, :]
-    return out
+    bump = np.zeros_like(w)
+    bump[:, :m] = sign[:, None] * u_side[None, :]
+    # Of the two sides, the one with less total penetration (away from the other obstacles when the
+    # path runs through the middle of one); the rule above decides a tie.
+    totals = []
+    for candidate in (w + bump, w - bump):
+        v = _values(P, _simulate(P, candidate), candidate, values.obstacle_l)
+        totals.append(float(np.sum(np.maximum(v.obstacle[1:], 0.0))))
+    if totals[1] < totals[0] - 1e-9 * (1.0 + totals[0]):
+        return w - bump
+    return w + bump
 
 
 def _unconstrained_controls(P: _Problem) -> FloatArray:

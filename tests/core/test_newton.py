@@ -1,0 +1,165 @@
+"""The Newton (SQP) steps of the constrained method, checked against dense linear algebra.
+
+The batched Riccati sweep must apply the inverse of the backward pass's Hessian; the multipliers
+must be those of the step's quadratic program; the steps must reach the same optimum as the
+augmented-Lagrangian iterations alone, in fewer iterations.
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ellipsoid_ros.core import ilqr
+from ellipsoid_ros.core.constraints import to_vector
+from ellipsoid_ros.core.errors import ScenarioError
+from ellipsoid_ros.core.scenario import Scenario, load_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+
+
+def scenario(name: str, steps: int | None = None) -> Scenario:
+    sc = load_scenario(SCENARIOS / f"{name}.yaml")
+    return sc if steps is None else sc.replace(steps=steps)
+
+
+def model_at(sc: Scenario) -> tuple[ilqr._Problem, ilqr._Derivatives, ilqr._Backward]:
+    """The Newton model at a solution of ``sc`` (active constraints, positive multipliers).
+
+    Multipliers of points the refinement added are left out (the problem here has none).
+    """
+    result = ilqr.solve_constrained(sc, certify_result=False)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    w = to_vector(result.trajectory.u, result.trajectory.U)
+    z = ilqr._simulate(P, w)
+    mult = ilqr._Multipliers.zeros(P, 10.0)
+    base = result.details["multipliers"]
+    for kind in P.kinds:
+        value = np.asarray(base[kind], dtype=float)
+        setattr(mult, kind, value[: P.C] if value.ndim and value.shape[0] > P.C else value)
+    values = ilqr._values(P, z, w, None, mult.obstacle > 0)
+    der, bw = ilqr._newton_model(P, z, w, values, mult)
+    assert bw is not None
+    return P, der, bw
+
+
+def dense_hessian(P: ilqr._Problem, der: ilqr._Derivatives) -> tuple[np.ndarray, np.ndarray]:
+    """The model's Hessian in the controls ``w`` (states eliminated) and the state map ``z_k(w)``."""
+    N, nz, nw = P.N, P.nz, P.nw
+    n_w = N * nw
+    # z_k = Σ_{j<k} A^{k-1-j} B w_j: the state map, built densely.
+    Gz = np.zeros((N + 1, nz, n_w))
+    for k in range(N):
+        Gz[k + 1] = P.Az @ Gz[k]
+        Gz[k + 1][:, k * nw : (k + 1) * nw] += P.Bz
+    H = np.zeros((n_w, n_w))
+    for k in range(N):
+        Ew = np.zeros((nw, n_w))
+        Ew[:, k * nw : (k + 1) * nw] = np.eye(nw)
+        H += Gz[k].T @ der.lzz[k] @ Gz[k] + Ew.T @ der.lww[k] @ Ew
+        H += Ew.T @ der.lwz[k] @ Gz[k] + Gz[k].T @ der.lwz[k].T @ Ew
+    H += Gz[N].T @ der.lzz[N] @ Gz[N]
+    return H, Gz
+
+
+def test_lq_responses_apply_the_inverse_of_the_dense_hessian() -> None:
+    sc = scenario("paper_obstacle", steps=12)
+    P, der, bw = model_at(sc)
+    H, Gz = dense_hessian(P, der)
+    assert np.linalg.eigvalsh(0.5 * (H + H.T)).min() > 0.0
+    rng = np.random.default_rng(3)
+    M = 4
+    Rz = rng.normal(size=(P.N + 1, P.nz, M))
+    Rw = rng.normal(size=(P.N, P.nw, M))
+    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
+    # The linear terms in w: r_w plus the state terms carried through the dynamics.
+    r = Rw.reshape(P.N * P.nw, M) + np.einsum("kzw,kzm->wm", Gz, Rz)
+    expected = -np.linalg.solve(H, r)
+    assert np.allclose(dw.reshape(P.N * P.nw, M), expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    assert np.allclose(dz, np.einsum("kzw,wm->kzm", Gz, expected), atol=1e-9 * np.abs(dz).max())
+
+
+def brute_force_qp(H: np.ndarray, g: np.ndarray, J: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Multipliers of ``min ½δᵀHδ + gᵀδ`` s.t. ``c + Jδ ≤ 0``, by trying every active set."""
+    M = c.size
+    for size in range(M + 1):
+        for active in itertools.combinations(range(M), size):
+            idx = list(active)
+            K = np.block([[H, J[idx].T], [J[idx], np.zeros((size, size))]])
+            sol = np.linalg.solve(K, np.concatenate([-g, -c[idx]]))
+            delta, mu_a = sol[: g.size], sol[g.size :]
+            mu = np.zeros(M)
+            mu[idx] = mu_a
+            if np.all(mu >= -1e-10) and np.all(c + J @ delta <= 1e-10):
+                return mu
+    raise AssertionError("no active set satisfies the KKT conditions")
+
+
+def test_qp_multipliers_are_those_of_the_step_quadratic_program() -> None:
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        n, M = 6, 4
+        A = rng.normal(size=(n, n))
+        H = A @ A.T + n * np.eye(n)
+        J = rng.normal(size=(M, n))
+        c = rng.normal(size=M)
+        g0 = rng.normal(size=n)
+        lam = np.abs(rng.normal(size=M)) * (trial % 2)  # the model's gradient carries λ
+        g = g0 + J.T @ lam
+        G = J @ np.linalg.solve(H, J.T)
+        r = c - J @ np.linalg.solve(H, g)
+        mu = ilqr._qp_multipliers(G, r, lam)
+        assert mu is not None
+        assert np.allclose(mu, brute_force_qp(H, g0, J, c), atol=1e-7)
+
+
+def test_newton_steps_reach_the_same_optimum_in_fewer_iterations() -> None:
+    for name in ("paper_obstacle", "gap", "constrained_3d"):
+        sc = scenario(name)
+        with_steps = ilqr.solve_constrained(sc)
+        without = ilqr.solve_constrained(sc, newton_steps=0)
+        assert with_steps.certificate.certified and without.certificate.certified, name
+        a, b = with_steps.details["objective"], without.details["objective"]
+        assert abs(a - b) <= 1e-6 * abs(b), (name, a, b)
+        assert with_steps.iterations < without.iterations, name
+        assert any("newton_passes" in h for h in with_steps.details["history"]), name
+        assert not any("newton_passes" in h for h in without.details["history"]), name
+
+
+def test_exact_size_curvature_is_the_whole_hessian_of_minus_sigma_min() -> None:
+    rng = np.random.default_rng(5)
+    for n in (2, 3):
+        X = rng.normal(size=(n, n))
+        z0, eps = X.T.ravel(), 1e-4
+
+        def minus_smin(z: np.ndarray, n: int = n) -> float:
+            return -float(np.linalg.svd(z.reshape(n, n).T, compute_uv=False)[-1])
+
+        E = np.eye(n * n) * eps
+        fd = np.array(
+            [
+                [
+                    (
+                        minus_smin(z0 + a + b)
+                        - minus_smin(z0 + a - b)
+                        - minus_smin(z0 - a + b)
+                        + minus_smin(z0 - a - b)
+                    )
+                    / (4 * eps * eps)
+                    for b in E
+                ]
+                for a in E
+            ]
+        )
+        exact = ilqr._sigma_min_curvature(X[None], exact=True)[0]
+        assert np.abs(exact - fd).max() <= 1e-5 * (1.0 + np.abs(fd).max())
+
+
+def test_newton_options_are_validated() -> None:
+    sc = scenario("paper_obstacle", steps=10)
+    for name, value in (("newton_steps", -1), ("newton_violation", -1.0)):
+        with pytest.raises(ScenarioError, match=name):
+            ilqr.solve_constrained(sc, **{name: value})
