@@ -1151,7 +1151,7 @@ def _newton_steps(
     mult: _Multipliers,
     steps: int,
     accept: float,
-) -> tuple[FloatArray, FloatArray, _Values, int] | None:
+) -> tuple[FloatArray, FloatArray, _Values, int, bool] | None:
     """Newton (SQP) steps on the KKT conditions, from the point of an outer iteration.
 
     Each step solves the quadratic program of the model of :func:`_newton_model` (Hessian ``H``,
@@ -1173,13 +1173,15 @@ def _newton_steps(
     The augmented-Lagrangian loop that follows still decides convergence.
 
     Stops after ``steps`` steps, or after a full step shorter than ``1e-6`` (relative) that
-    leaves the violation below ``accept``. Returns the new point (``mult`` updated in place)
-    and the number of models built, or ``None`` when no step was accepted (``mult`` untouched).
+    leaves the violation below ``accept`` (settled: the point is stationary to that step).
+    Returns the new point (``mult`` updated in place), the number of models built and whether
+    it settled, or ``None`` when no step was accepted (``mult`` untouched).
     """
     N, nz, nw = P.N, P.nz, P.nw
     ny = nz + nw
     taken = 0
     passes = 0
+    settled = False
     for _ in range(steps):
         der, bw = _newton_model(P, z, w, values, mult)
         if bw is None:
@@ -1233,10 +1235,11 @@ def _newton_steps(
         z, w, values = z_t, w_t, v_t
         small = float(np.max(np.abs(alpha * step_w), initial=0.0)) <= 1e-6 * (1.0 + float(np.max(np.abs(w))))
         if alpha == 1.0 and small and max(values.violations(P).values(), default=0.0) <= accept:
+            settled = True
             break
     if taken == 0:
         return None
-    return z, w, values, passes
+    return z, w, values, passes, settled
 
 
 # --------------------------------------------------------------------------- the policy
@@ -1612,6 +1615,7 @@ def _solve(
     previous_viol: dict[str, float] = {}
     refinements = 0
     no_model = False
+    newton_settled = False
     while outer < opts.max_outer and iterations < limit and not no_model:
         outer += 1
         # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
@@ -1625,7 +1629,12 @@ def _solve(
         else:
             inner_tol = opts.inner_tolerance
         inner_start = iterations
-        while iterations < limit:
+        if newton_settled:
+            # The last Newton step was full and negligible: stationary with these multipliers, as
+            # an inner loop would find in one backward pass.
+            newton_settled = False
+            inner_ok = True
+        while iterations < limit and not inner_ok:
             if iterations - inner_start >= opts.max_inner:
                 inner_ok = True  # slow progress with these multipliers: update them instead
                 break
@@ -1712,7 +1721,7 @@ def _solve(
         if opts.newton_steps and inner_ok and max_v <= opts.newton_violation:
             newton = _newton_steps(P, z, w, values, mult, opts.newton_steps, accept)
             if newton is not None:
-                z, w, values, passes = newton
+                z, w, values, passes, newton_settled = newton
                 iterations += passes
                 history[-1]["newton_passes"] = float(passes)
                 viol = values.violations(P)
@@ -1765,7 +1774,8 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     """Nudge an initial guess that runs into an obstacle sideways by about 1 % of the length scale.
 
     Of the two sides, the nudge goes to the one where the nudged path penetrates the obstacles
-    less in total (away from a second obstacle beside the first); if that is a tie, away from
+    less in total (away from a second obstacle beside the first); with one obstacle, or if that
+    is a tie, away from
     the obstacle of the deepest penetration (to the side the path is already off to), and to a
     fixed side when the path runs exactly through its centre.
 
@@ -1773,6 +1783,7 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     gradient is then symmetric and the solver would squash the container instead of choosing a
     side. A small lateral bump of the path (orthogonal to the overall displacement, the same
     every time) breaks the tie; the first iLQR step removes it wherever no constraint is active.
+
     """
     if not P.nb:
         return w
@@ -1797,6 +1808,8 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     sign = np.where(np.arange(P.N) < P.N // 2, 1.0, -1.0)
     bump = np.zeros_like(w)
     bump[:, :m] = sign[:, None] * u_side[None, :]
+    if P.nb == 1:
+        return w + bump
     # Of the two sides, the one with less total penetration (away from the other obstacles when the
     # path runs through the middle of one); the rule above decides a tie.
     totals = []
