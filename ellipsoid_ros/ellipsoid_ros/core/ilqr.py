@@ -1717,10 +1717,20 @@ def _solve(
                     continue
             converged = True
             break
-        # ---- outer update: active-set Newton steps once nearly feasible, else first-order multipliers
+        # ---- outer update: Newton steps once nearly feasible, else first-order multipliers
+        # Grow the penalty only where the violation did not fall enough (Nocedal & Wright, Alg. 17.4):
+        # after Newton steps, that is where the inner loop drifted back away from their point (the
+        # augmented Lagrangian not yet convex there), which a larger penalty stops.
+        grow = [
+            kind
+            for kind in P.kinds
+            if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
+        ]
         if opts.newton_steps and inner_ok and max_v <= opts.newton_violation:
             newton = _newton_steps(P, z, w, values, mult, opts.newton_steps, accept)
             if newton is not None:
+                for kind in grow:
+                    mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
                 z, w, values, passes, newton_settled = newton
                 iterations += passes
                 history[-1]["newton_passes"] = float(passes)
@@ -1729,10 +1739,8 @@ def _solve(
                 merit = _merit(P, values, mult)
                 continue
         _update_multipliers(P, values, mult)
-        for kind in P.kinds:
-            # Grow the penalty only where the violation did not fall enough (Nocedal & Wright, Alg. 17.4).
-            if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf):
-                mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
+        for kind in grow:
+            mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
         previous_viol = viol
         if all(mult.rho[k] >= opts.penalty_max for k in P.kinds if viol[k] > accept) and max_v > accept:
             stalled = len(history) >= 8 and history[-1]["violation"] >= 0.1 * history[-8]["violation"]
