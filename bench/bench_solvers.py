@@ -23,6 +23,10 @@ writes them to ``bench/results/`` and renders ``bench/RESULTS.md``):
     whole continuous path.
 :func:`bench_scaling`
     Time against the number of steps ``N`` (paper scenario) for both benches.
+:func:`bench_newton`
+    The constrained method with its Newton steps (the default) and without them
+    (``newton_steps=0``, the augmented-Lagrangian multiplier updates alone) on the bench's
+    problems and on generated ones with other seeds: time, iterations, cost, certificate.
 
 Times are medians of repeated runs in one process; ratios are between solvers of
 the same run, so a loaded machine slows both (the ratios are what the targets are
@@ -475,3 +479,42 @@ def bench_scaling(steps: tuple[int, ...] = (50, 100, 200, 400), repeats: int = 3
             constrained_rows.append({"name": f"paper N={N}", "error": f"{type(exc).__name__}: {exc}"})
         print(f"scaling: N={N} done", file=sys.stderr, flush=True)
     return {"bench": "scaling", "repeats": repeats, "paper": paper_rows, "constrained": constrained_rows}
+
+
+# --------------------------------------------------------------------------- Newton steps on and off
+
+
+#: Seeds of the extra generated scenarios of :func:`bench_newton` (others than the main bench's).
+NEWTON_SEEDS = tuple(range(1000, 1006))
+
+
+def bench_newton(
+    counts: tuple[int, ...] = (1, 3, 5, 10), seeds: tuple[int, ...] = NEWTON_SEEDS, repeats: int = 3
+) -> dict[str, Any]:
+    """``solve_constrained`` with and without its Newton steps, cold, on the same problems."""
+    from ellipsoid_ros.core.ilqr import solve_constrained
+
+    problems = [("paper", bsc.paper("constrained")), ("3-D", bsc.three_d("constrained"))]
+    problems += [
+        (f"{count} obstacle{'' if count == 1 else 's'}, seed {seed}", bsc.generated_obstacles(count, seed))
+        for count in counts
+        for seed in seeds
+    ]
+    rows = []
+    for name, scenario in problems:
+        row: dict[str, Any] = {"name": name}
+        for label, options in (("newton", {}), ("al_only", {"newton_steps": 0})):
+            times = []
+            for _ in range(repeats):
+                started = time.perf_counter()
+                result = solve_constrained(scenario, **options)
+                times.append(time.perf_counter() - started)
+            row[label] = {
+                "time_s": statistics.median(times),
+                "iterations": int(result.iterations),
+                "certified": bool(result.certificate.certified),
+                "objective": float(result.details["objective"]),
+            }
+        rows.append(row)
+        print(f"newton: {name} done", file=sys.stderr, flush=True)
+    return {"bench": "newton", "repeats": repeats, "rows": rows}

@@ -21,6 +21,7 @@ import datetime as dt
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -129,6 +130,8 @@ def _child(name: str, out: Path, quick: bool) -> int:
         result = bs.bench_paper(repeats=10 if quick else 30)
     elif name == "constrained":
         result = bs.bench_constrained(repeats=1 if quick else 3, quick=quick)
+    elif name == "newton":
+        result = bs.bench_newton(counts=(1, 5) if quick else (1, 3, 5, 10), repeats=1 if quick else 3)
     elif name == "scaling":
         result = bs.bench_scaling(
             steps=(50, 100) if quick else (50, 100, 200, 400), repeats=1 if quick else 3
@@ -468,6 +471,45 @@ def _obstacle_scaling(data: Any) -> list[str]:
     return lines
 
 
+def _newton_section(data: Any) -> list[str]:
+    """The constrained method with and without its Newton steps (``bench_solvers.bench_newton``)."""
+    if data is None:
+        return []
+    rows, ratios, its, certified, worst = [], [], [], [0, 0], 0.0
+    for row in data["rows"]:
+        a, b = row["newton"], row["al_only"]
+        ratios.append(b["time_s"] / a["time_s"])
+        its.append(b["iterations"] / max(a["iterations"], 1))
+        certified[0] += a["certified"]
+        certified[1] += b["certified"]
+        worst = max(worst, abs(a["objective"] / b["objective"] - 1.0))
+        rows.append(
+            f"| {row['name']} | {_ms(a['time_s'])} / {a['iterations']} | {_ms(b['time_s'])} / "
+            f"{b['iterations']} | {_x(b['time_s'] / a['time_s'])} | "
+            f"{(a['objective'] / b['objective'] - 1.0) * 100:+.5f} % | "
+            f"{'yes' if a['certified'] else 'no'} / {'yes' if b['certified'] else 'no'} |"
+        )
+    count = len(rows)
+    return [
+        "### Newton steps on and off (project only)",
+        "",
+        f"`core.ilqr.solve_constrained` cold with its Newton steps (the default) and with `newton_steps=0` "
+        f"(the augmented-Lagrangian multiplier updates alone, as ALTRO's outer loop), median of "
+        f"{data.get('repeats')} runs, on the bench's paper and 3-D problems and on generated ones with "
+        f"seeds other than the main table's. Over the {count} problems, time without / with the Newton "
+        f"steps: {_x(min(ratios))} to {_x(max(ratios))} (median {_x(statistics.median(ratios))}); "
+        f"iterations without / with: median {_x(statistics.median(its))}; certified with / without: "
+        f"{certified[0]} / {certified[1]} of {count}; the objectives differ by at most {worst:.1e} "
+        "(relative).",
+        "",
+        "| problem | Newton: ms / it | without: ms / it | time without / with | objective with vs without | "
+        "certified with / without |",
+        "|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def _recorder_section() -> list[str]:
     lines = ["## Recorder benchmark (`bench/bench_recorder.py`)", ""]
     md = RESULTS_DIR / "recorder.md"
@@ -534,6 +576,7 @@ def render() -> str:
     lines += _constrained_section(_load("constrained"))
     lines += _obstacle_scaling(_load("constrained"))
     lines += _scaling_section(_load("scaling"))
+    lines += _newton_section(_load("newton"))
     lines += _recorder_section()
     return "\n".join(lines) + "\n"
 
@@ -608,7 +651,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (smoke test)")
     parser.add_argument("--render", action="store_true", help="only re-render RESULTS.md")
     parser.add_argument(
-        "--only", nargs="*", default=None, help="benches to run (paper, constrained, scaling)"
+        "--only", nargs="*", default=None, help="benches to run (paper, constrained, scaling, newton)"
     )
     parser.add_argument("--no-tests", action="store_true", help="skip the baselines' tests (tests/bench)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
@@ -632,7 +675,7 @@ def main(argv: list[str] | None = None) -> int:
             if env["baseline_tests"]["returncode"] != 0:
                 print("[bench] the baselines' own tests failed: not timing wrong baselines", file=sys.stderr)
                 return 1
-        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "recorder"]
+        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "newton", "recorder"]
         runs = []
         for name in wanted:
             if name == "recorder":
