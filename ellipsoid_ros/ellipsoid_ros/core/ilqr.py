@@ -1063,27 +1063,33 @@ def _lq_responses(
     ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``: column ``j`` is a linear term; returns the
     minimising ``δz (N + 1, nz, M)`` (``δz_0 = 0``) and ``δw (N, nw, M)``. The model's Hessian
     and gains are those of ``bw`` (which must be unregularised): ``δw_k = D_k + K_k δz_k`` with
-    ``D_k = −Q_ww⁻¹ (r_w + ℬᵀ v_{k+1})`` and ``v_k = r_z + 𝒜ᵀ v_{k+1} + K_kᵀ (r_w + ℬᵀ v_{k+1})``.
+    ``D_k = −Q_ww⁻¹ (r_w + ℬᵀ v_{k+1})`` and ``v_k = r_z + 𝒜ᵀ v_{k+1} + K_kᵀ (r_w + ℬᵀ v_{k+1})``
+    (as ``K_kᵀ Q_ww = −Q_zw``), swept as ``v_k = (r_z + K_kᵀ r_w) + (𝒜 + ℬ K_k)ᵀ v_{k+1}``.
     """
     assert bw.Qww is not None
-    N, nz, nw = P.N, P.nz, P.nw
+    N, nz = P.N, P.nz
     M = Rz.shape[2]
     Az, Bz = P.Az, P.Bz
-    AzT, BzT = np.ascontiguousarray(Az.T), np.ascontiguousarray(Bz.T)
-    Qinv = np.linalg.inv(bw.Qww)
-    KT = np.swapaxes(bw.K, 1, 2)
-    D = np.empty((N, nw, M))
-    v = Rz[N]
+    K = bw.K
+    KT = np.swapaxes(K, 1, 2)
+    # Backward: v_k = (r_z + Kᵀ r_w)_k + (𝒜 + ℬ K_k)ᵀ v_{k+1}, one product per step.
+    Phi = np.ascontiguousarray(np.swapaxes(Az + np.matmul(Bz, K), 1, 2))  # (N, nz, nz)
+    rho = Rz[:N] + np.matmul(KT, Rw)
+    v_all = np.empty((N + 1, nz, M))
+    v_all[N] = Rz[N]
     for k in range(N - 1, -1, -1):
-        Qw = Rw[k] + BzT @ v
-        D[k] = -(Qinv[k] @ Qw)
-        v = Rz[k] + AzT @ v + KT[k] @ Qw
+        np.matmul(Phi[k], v_all[k + 1], out=v_all[k])
+        v_all[k] += rho[k]
+    D = -np.matmul(np.linalg.inv(bw.Qww), Rw + np.matmul(Bz.T, v_all[1:]))
+    # Forward: δz_{k+1} = (𝒜 + ℬ K_k) δz_k + ℬ D_k, one product per step.
+    F = np.swapaxes(Phi, 1, 2)
+    E = np.matmul(Bz, D)
     dz = np.empty((N + 1, nz, M))
-    dw = np.empty((N, nw, M))
     dz[0] = 0.0
     for k in range(N):
-        dw[k] = D[k] + bw.K[k] @ dz[k]
-        dz[k + 1] = Az @ dz[k] + Bz @ dw[k]
+        np.matmul(F[k], dz[k], out=dz[k + 1])
+        dz[k + 1] += E[k]
+    dw = D + np.matmul(K, dz[:N])
     return dz, dw
 
 
