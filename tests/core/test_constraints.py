@@ -73,6 +73,26 @@ def test_signed_distance_batch_matches_brute_force_in_2d() -> None:
         assert abs(np.linalg.norm(l[0]) - 1.0) < 1e-12
 
 
+def test_signed_distance_batch_from_starting_directions_matches_the_geometry_helper() -> None:
+    """Warm starts (as the solver gives them: the maximisers of a nearby problem), in 2-D (closed-form
+    angle iteration) and 3-D, for many pairs at once."""
+    rng = np.random.default_rng(4)
+    for n in (2, 3):
+        K = 200
+        d = rng.normal(size=(K, n)) * 2.0
+        Q = np.array([random_spd(rng, n) for _ in range(K)])
+        Qb = np.array([random_spd(rng, n) for _ in range(K)])
+        l0 = rng.normal(size=(K, n))  # anywhere: the start is the better of l0 and d / |d|
+        sd, l = signed_distance_batch(d, Q, Qb, l0)
+        assert np.allclose(np.linalg.norm(l, axis=1), 1.0, atol=1e-12)
+        for k in range(K):
+            ref = signed_distance(d[k], Q[k], np.zeros(n), Qb[k])
+            if ref.value > 0:
+                assert abs(sd[k] - ref.value) < 1e-9, (n, k)
+            else:
+                assert sd[k] <= ref.value + 1e-9  # a lower bound in the overlap
+
+
 def test_signed_distance_batch_matches_the_geometry_helper() -> None:
     rng = np.random.default_rng(2)
     for n in (2, 3):
