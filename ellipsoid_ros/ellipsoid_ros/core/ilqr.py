@@ -1660,8 +1660,11 @@ def _solve(
                 break
             accepted = False
             step = 1.0
+            # The closed loop is linear in the step (linear dynamics, δz_0 = 0): one rollout serves all.
+            z_full, w_full = _rollout(P, z, w, bw, 1.0)
+            dz_full, dw_full = z_full - z, w_full - w
             for _ in range(12):
-                z_new, w_new = _rollout(P, z, w, bw, step)
+                z_new, w_new = (z_full, w_full) if step == 1.0 else (z + step * dz_full, w + step * dw_full)
                 values_new = _values(P, z_new, w_new, values.obstacle_l, mult.obstacle > 0)
                 merit_new = _merit(P, values_new, mult)
                 predicted = -(step * bw.dV1 + step * step * bw.dV2)
