@@ -690,13 +690,22 @@ def _size_gradients(P: _Problem, v: _Values, kind: str) -> FloatArray:
     return to_vector(np.zeros((v.Xc.shape[0], P.n)), g_X)
 
 
+def _target_gradient(P: _Problem, z_N: FloatArray, kind: str) -> FloatArray:
+    """Gradient in ``z_N`` of the target set's ``(‖q_N − q_T‖² − ε_q²) / (2ε_q)`` or its ``Q`` twin."""
+    q, X = from_vector(z_N, P.n)
+    if kind == "target_center":
+        return to_vector((q - P.q_T) / P.eps_q, np.zeros((P.n, P.n)))
+    return to_vector(np.zeros(P.n), 2 * (X @ X.T - P.Q_T) @ X / P.eps_Q)
+
+
 def _derivatives(
     P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers, exact: bool = False
 ) -> _Derivatives:
     """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once).
 
     ``exact``: the whole curvature of the clearance and of ``−σmin`` (the Newton steps' model),
-    not only their convex parts.
+    not only their convex parts (the other constraints keep theirs: the controls' and the target
+    centre's are exact, ``λmax``'s and the target configuration's are their convex parts).
     """
     n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
     nz, nw = P.nz, P.nw
@@ -824,16 +833,14 @@ def _derivatives(
         rho = mult.rho["target_center"]
         _, dual_a, act_a = _scalar_terms(mult.target_center, np.asarray(v.target_center), rho)
         dual_t = float(dual_a)
-        g = np.zeros(nz)
-        g[:n] = (q[-1] - P.q_T) / P.eps_q
+        g = _target_gradient(P, z[-1], "target_center")
         lz[N] += dual_t * g
         lzz[N] += rho * float(act_a) * np.outer(g, g)
         lzz[N, idx_z[:n], idx_z[:n]] += max(dual_t, 0.0) / P.eps_q
     if "target_configuration" in P.kinds:
         rho = mult.rho["target_configuration"]
         _, dual_a, act_a = _scalar_terms(mult.target_configuration, np.asarray(v.target_configuration), rho)
-        Q_N = X[-1] @ X[-1].T
-        g = to_vector(np.zeros(n), 2 * (Q_N - P.Q_T) @ X[-1] / P.eps_Q)
+        g = _target_gradient(P, z[-1], "target_configuration")
         lz[N] += float(dual_a) * g
         lzz[N] += rho * float(act_a) * np.outer(g, g)
     return _Derivatives(lz=lz, lw=lw, lzz=lzz, lww=lww, lwz=lwz)
@@ -984,7 +991,7 @@ def _stage_rows(P: _Problem, points: np.ndarray, g: FloatArray) -> tuple[np.ndar
 
 def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers) -> _Rows:
     """The constraints of the augmented Lagrangian's model (violated or with ``λ > 0``) as KKT rows."""
-    n, m, N, nz = P.n, P.m, P.N, P.nz
+    m, N, nz = P.m, P.N, P.nz
     ny = nz + P.nw
     stages: list[np.ndarray] = []
     grads: list[FloatArray] = []
@@ -998,8 +1005,8 @@ def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         blocks.append((kind, rows, index))
         stages.append(stage)
         grads.append(a)
-        values.append(np.asarray(getattr(v, kind), dtype=np.float64)[index])
-        lams.append(np.asarray(getattr(mult, kind), dtype=np.float64)[index])
+        values.append(np.atleast_1d(np.asarray(getattr(v, kind), dtype=np.float64)[index]))
+        lams.append(np.atleast_1d(np.asarray(getattr(mult, kind), dtype=np.float64)[index]))
         rows += stage.size
 
     for kind in P.kinds:
@@ -1022,20 +1029,10 @@ def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
                 a = np.zeros((steps.size, ny))
                 a[:, nz + sl.start : nz + sl.stop] = w[steps, sl] / bound
                 add(kind, (steps,), steps, a)
-        elif bool(active):
-            q, X = from_vector(z[-1], n)
-            if kind == "target_center":
-                g = to_vector((q - P.q_T) / P.eps_q, np.zeros((n, n)))
-            else:
-                g = to_vector(np.zeros(n), 2 * (X @ X.T - P.Q_T) @ X / P.eps_Q)
+        elif bool(active):  # the target set, at t1
             a = np.zeros((1, ny))
-            a[0, :nz] = g
-            blocks.append((kind, rows, ()))
-            stages.append(np.array([N]))
-            grads.append(a)
-            values.append(np.array([float(getattr(v, kind))]))
-            lams.append(np.array([float(getattr(mult, kind))]))
-            rows += 1
+            a[0, :nz] = _target_gradient(P, z[-1], kind)
+            add(kind, (), np.array([N]), a)
     if not stages:
         return _Rows(np.zeros(0, dtype=int), np.zeros((0, ny)), np.zeros(0), np.zeros(0), [])
     return _Rows(
