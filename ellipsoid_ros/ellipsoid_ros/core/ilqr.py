@@ -162,9 +162,9 @@ class ConstrainedOptions:
     newton_steps : int
         Newton (SQP) steps at most after an outer iteration once the violation is below
         ``newton_violation`` (:func:`_newton_steps`); ``0`` switches them off (the first-order
-        multiplier updates alone, as ALTRO's outer loop). Measured (``bench/scenarios.py``,
-        cold): paper 20 → 10 iterations, 3-D 43 → 19, 1 / 5 / 20 obstacles 31 / 26 / 34 →
-        13 / 9 / 12.
+        multiplier updates alone, as ALTRO's outer loop). Measured (``make bench``, the table
+        "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
+        without / with 2.5× (median; paper 20 → 9, 3-D 43 → 18), time 1.1× to 2.7×.
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step.
@@ -2053,8 +2053,10 @@ def _result(
     for kind in P.kinds:
         value = getattr(mult, kind)
         multipliers[kind] = float(value) if np.ndim(value) == 0 else np.array(value)
+    newton = int(sum(h.get("newton_passes", 0.0) for h in history))
+    counts = f"{iterations} iterations ({newton} of them Newton steps; {outer} outer)"
     if converged and certificate.certified:
-        message = f"certified: AL-iLQR converged in {iterations} iterations ({outer} outer)"
+        message = f"certified: AL-iLQR converged in {counts}"
     else:
         worst = max(viol, key=lambda k: viol[k]) if viol else ""
         reasons = "; ".join(certificate.failures[:3])
@@ -2064,7 +2066,7 @@ def _result(
             if converged
             else f"did not converge (largest violation: {worst} {viol.get(worst, 0):.3g})"
         )
-        message = f"{head}: AL-iLQR {status} after {iterations} iterations ({outer} outer)"
+        message = f"{head}: AL-iLQR {status} after {counts}"
         if reasons:
             message += f"; {reasons}"
     details: dict[str, Any] = {
