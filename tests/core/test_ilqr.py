@@ -565,24 +565,31 @@ def test_sigma_min_curvature_is_the_convex_part_of_the_size_bound_hessian() -> N
 def test_a_failing_warm_start_falls_back_to_the_controls_alone_and_then_cold(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
-    """Budgets too small to converge: kept multipliers (none), controls alone (2 iterations), cold (2).
+    """Budgets too small to converge: kept multipliers (1 iteration), controls alone (2), cold (2).
 
-    (One iteration with the kept multipliers already converges on this shifted problem.)
+    The rock moved by 5e-4 across the path: the old multipliers still fit (they are kept), and
+    the warm start needs a few iterations (a time shift alone converges in one).
     """
-    shifted = replan_later(paper_scenario, paper_result, 20)
+    rock = paper_scenario.obstacles[0]
+    across = np.array([-1.0, 1.0]) / math.sqrt(2.0)
+    nudged = paper_scenario.replace(
+        obstacles=(dataclasses.replace(rock, center=rock.center + 5e-4 * across),)
+    )
+    full = solve_constrained(nudged, warm_start=paper_result, certify_result=False)
+    assert full.details["warm_multipliers"] == "kept" and full.converged and full.iterations > 1
     result = solve_constrained(
-        shifted,
+        nudged,
         warm_start=paper_result,
-        warm_iterations=0,
+        warm_iterations=1,
         max_iterations=2,
         certify_result=False,
         enforce_target=False,
     )
     assert not result.converged
-    assert result.details["warm_multipliers_abandoned_after"] == 0
-    assert result.details["warm_start_abandoned_after"] == 0 + 2  # both warm attempts
+    assert result.details["warm_multipliers_abandoned_after"] == 1
+    assert result.details["warm_start_abandoned_after"] == 1 + 2  # both warm attempts
     assert result.details["warm_multipliers"] == "not used"  # the cold solve's result is returned
-    assert result.iterations == 0 + 2 + 2
+    assert result.iterations == 1 + 2 + 2
 
 
 def test_warm_start_options_are_validated(paper_scenario: Scenario) -> None:

@@ -199,7 +199,7 @@ def _ascend_circle(
     """The Newton ascent of :func:`signed_distance_batch` in 2-D, on the angle of ``l = (cos θ, sin θ)``.
 
     The same iteration as the general one (Newton on the unit circle, the same stopping test
-    ``|f'(θ)| ≤ tol · scale``, the same step cap of 0.5 and backtracking), with the support
+    ``|f'(θ)| ≤ tol · scale``, steps capped at 0.5 rad, backtracking), with the support
     terms in closed form: ``lᵀQl = a + b cos 2θ + c sin 2θ`` (``a = (Q₁₁ + Q₂₂)/2``,
     ``b = (Q₁₁ − Q₂₂)/2``, ``c = Q₁₂``), so an iteration is a few operations on flat arrays.
     Where ``f'' ≥ 0`` (only when the ellipsoids overlap) the step is a gradient step, as the

@@ -28,7 +28,8 @@ prediction, it doubles the step while the merit keeps falling, up to 8). The out
 when the violation is below the tolerance and the multipliers have let go of every inactive
 constraint (complementarity). Once the violation is small, the first-order multiplier update is
 replaced by Newton (SQP) steps on the KKT conditions (:func:`_newton_steps`): the quadratic
-program of the exact Lagrangian Hessian with the linearised active constraints, solved through
+program of the Lagrangian Hessian (with the whole curvature of the clearance and of ``σmin``)
+with the linearised active constraints, solved through
 one batched Riccati sweep and the dual (non-negative least squares) of its small Schur
 complement, which converge quadratically where the multiplier updates converge linearly.
 After convergence, points where a state constraint peaks between the check points are located
@@ -48,7 +49,9 @@ is a left/right tie, broken by a small deterministic nudge of the initial guess 
 less total penetration (:func:`_break_symmetry`).
 
 The result's policy is the affine feedback ``w = w_k + K_k (z − z̄(t))`` around the nominal,
-the gains of the last backward pass (the local quadratic model of the value function).
+with the gains of a backward pass at the solution in which every penalty is at its cap
+(``penalty_max``), so that the feedback holds the active constraints: the local quadratic model
+of the value function with the active set held.
 """
 
 from __future__ import annotations
@@ -117,7 +120,8 @@ class ConstrainedOptions:
     max_outer : int
         Multiplier updates at most.
     max_iterations : int
-        iLQR iterations (backward passes) at most, over all outer iterations.
+        Iterations at most, over all outer iterations: the backward passes of the inner iLQR
+        loops and the Newton steps (one per model built).
     max_inner : int
         iLQR iterations at most per outer iteration (then the multipliers are updated).
     warm_iterations : int
@@ -156,13 +160,16 @@ class ConstrainedOptions:
         penalties then only slow the solve down, and it starts from the controls alone
         (``details["warm_multipliers"]`` says which).
     warm_penalty_max : float
-        Cap on the penalties taken over from a warm start. The full penalties keep a shifted
-        problem at its (Bellman) optimum in one iteration; a lower cap would let the inner
-        solve wander off it, since the augmented Lagrangian is only locally convex for large ρ.
+        Cap on the penalties taken over from a warm start. Large penalties keep a shifted
+        problem at its (Bellman) optimum; a lower cap lets the inner solve wander off it,
+        since the augmented Lagrangian is only locally convex for large ρ. (With the Newton
+        steps the penalties usually end low, at their initial value.)
     newton_steps : int
         Newton (SQP) steps at most after an outer iteration once the violation is below
         ``newton_violation`` (:func:`_newton_steps`); ``0`` switches them off (the first-order
-        multiplier updates alone, as ALTRO's outer loop). Measured (``make bench``, the table
+        multiplier updates alone, as ALTRO's outer loop). Each step counts as an iteration
+        (the model it builds may take up to four backward passes); not tried with more than
+        600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
         without / with 2.5× (median; paper 20 → 9, 3-D 43 → 18), time 1.1× to 2.7×.
     newton_violation : float
@@ -704,8 +711,9 @@ def _derivatives(
     """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once).
 
     ``exact``: the whole curvature of the clearance and of ``−σmin`` (the Newton steps' model),
-    not only their convex parts (the other constraints keep theirs: the controls' and the target
-    centre's are exact, ``λmax``'s and the target configuration's are their convex parts).
+    not only their convex parts. The others are as in the iterations: the controls' and the
+    target centre's curvature is exact, ``λmax``'s its convex part ``(I ⊗ v vᵀ) λ̃ / r``, and
+    the target configuration has only its Gauss–Newton term.
     """
     n, m, N, S, C, nb = P.n, P.m, P.N, P.S, P.points, P.nb
     nz, nw = P.nz, P.nw
@@ -1108,7 +1116,7 @@ def _qp_multipliers(G: FloatArray, r: FloatArray, lam: FloatArray) -> FloatArray
     b = solve_triangular(L, r + G @ lam, lower=True)
     try:
         mu, _ = nnls(L.T, b, maxiter=10 * M)
-    except RuntimeError:
+    except (RuntimeError, ValueError):  # no convergence; non-finite data
         return None
     return mu if np.all(np.isfinite(mu)) else None
 
@@ -1129,11 +1137,13 @@ def _newton_model(
 ) -> tuple[_Derivatives, _Backward | None]:
     """The Newton steps' quadratic model and its (unregularised) backward pass.
 
-    The whole curvature of the constraints (:func:`_derivatives` with ``exact``), with the
-    penalties of the model raised a hundredfold up to three times until the backward pass is
-    positive definite: on the set where the active constraints hold, ``ρ c²/2`` does not change
-    the step, but it makes the model convex across that set. If that fails too, the
-    Gauss–Newton model of the augmented-Lagrangian iterations (then the steps converge linearly).
+    The whole curvature of the clearance and of ``−σmin`` (:func:`_derivatives` with
+    ``exact``). At the low penalties the Newton steps leave, that model's backward pass is
+    often not positive definite; the model's penalties are then raised a hundredfold, up to
+    three times, which adds ``ρ JᵀJ`` across the active set (but also scales the indefinite
+    ``ρ c ∇²c`` where ``c ≠ 0``, so it does not always help). If none is positive definite,
+    the Gauss–Newton model of the
+    augmented-Lagrangian iterations (with which the steps converge only linearly).
     """
     model = dataclasses.replace(mult, rho=dict(mult.rho))
     for _ in range(4):
@@ -1154,7 +1164,7 @@ def _newton_steps(
     mult: _Multipliers,
     steps: int,
     accept: float,
-) -> tuple[FloatArray, FloatArray, _Values, int, bool] | None:
+) -> tuple[tuple[FloatArray, FloatArray, _Values] | None, int, bool]:
     """Newton (SQP) steps on the KKT conditions, from the point of an outer iteration.
 
     Each step solves the quadratic program of the model of :func:`_newton_model` (Hessian ``H``,
@@ -1165,20 +1175,27 @@ def _newton_steps(
     - ``H⁻¹`` applied to ``g`` and to every row of ``J`` is one batched Riccati sweep
       (:func:`_lq_responses`), which gives the small dense ``G = J H⁻¹ Jᵀ``;
     - the multipliers ``μ ≥ 0`` come from the dual, a non-negative least-squares problem
-      (:func:`_qp_multipliers`), and the step is ``δ = −H⁻¹ (g + Jᵀ (μ − λ))``. For the rows
-      with ``μ > 0`` this is the step with them as equalities, on which set the penalty terms
-      ``ρ c²/2`` are constant, so the penalties in ``H`` do not change it.
+      (:func:`_qp_multipliers`), and the step is ``δ = −H⁻¹ (g + Jᵀ (μ − λ))``.
+
+    The model is the augmented Lagrangian's, so it is not quite the SQP subproblem away from
+    the solution: its penalty terms ``ρ (c + Jδ)²/2`` also pull the rows the QP leaves
+    inactive towards equality, and its curvature weights are ``λ + ρc``, not ``λ``. Both
+    vanish as ``c → 0`` on the active set and the released multipliers die out, so the steps
+    still converge fast once the active set is right, where the multiplier updates of the
+    outer loop converge linearly (about halving the violation each time).
 
     A step is accepted on the ℓ1 merit ``J + π Σ max(c, 0)`` (``π`` twice the largest
-    multiplier, the step halved up to twice), and the multipliers become ``μ``. Where the
-    augmented-Lagrangian loop converges linearly in its multiplier updates (about halving the
-    violation each time), these steps converge quadratically once the active set is right.
-    The augmented-Lagrangian loop that follows still decides convergence.
+    multiplier; simple decrease, the step halved up to twice, no second-order correction, so
+    a full step can be cut short near the solution by the Maratos effect), and the
+    multipliers become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
+    augmented-Lagrangian loop that follows still decides convergence. Above
+    ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
 
-    Stops after ``steps`` steps, or after a full step shorter than ``1e-6`` (relative) that
+    Stops after ``steps`` models, or after a full step shorter than ``1e-6`` (relative) that
     leaves the violation below ``accept`` (settled: the point is stationary to that step).
-    Returns the new point (``mult`` updated in place), the number of models built and whether
-    it settled, or ``None`` when no step was accepted (``mult`` untouched).
+    Returns the new point, or ``None`` when no step was accepted (``mult`` is then untouched,
+    else updated in place), the number of models built (the work done, counted as iterations,
+    accepted or not) and whether it settled.
     """
     N, nz, nw = P.N, P.nz, P.nw
     ny = nz + nw
@@ -1186,14 +1203,14 @@ def _newton_steps(
     passes = 0
     settled = False
     for _ in range(steps):
-        der, bw = _newton_model(P, z, w, values, mult)
-        if bw is None:
-            break
         rows = _active_rows(P, z, w, values, mult)
         M = rows.c.size
         if M == 0 or M > _NEWTON_MAX_ROWS:
             break
         passes += 1
+        der, bw = _newton_model(P, z, w, values, mult)
+        if bw is None:
+            break
         Rz = np.zeros((N + 1, nz, M + 1))
         Rw = np.zeros((N, nw, M + 1))
         Rz[:, :, 0] = der.lz
@@ -1241,8 +1258,8 @@ def _newton_steps(
             settled = True
             break
     if taken == 0:
-        return None
-    return z, w, values, passes, settled
+        return None, passes, False
+    return (z, w, values), passes, settled
 
 
 # --------------------------------------------------------------------------- the policy
@@ -1732,14 +1749,16 @@ def _solve(
             for kind in P.kinds
             if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
         ]
-        if opts.newton_steps and inner_ok and max_v <= opts.newton_violation:
-            newton = _newton_steps(P, z, w, values, mult, opts.newton_steps, accept)
-            if newton is not None:
+        budget = min(opts.newton_steps, limit - iterations)
+        if budget > 0 and inner_ok and max_v <= opts.newton_violation:
+            point, passes, newton_settled = _newton_steps(P, z, w, values, mult, budget, accept)
+            iterations += passes
+            if passes:
+                history[-1]["newton_passes"] = float(passes)
+            if point is not None:
                 for kind in grow:
                     mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
-                z, w, values, passes, newton_settled = newton
-                iterations += passes
-                history[-1]["newton_passes"] = float(passes)
+                z, w, values = point
                 viol = values.violations(P)
                 previous_viol = viol
                 merit = _merit(P, values, mult)
@@ -2054,7 +2073,7 @@ def _result(
         value = getattr(mult, kind)
         multipliers[kind] = float(value) if np.ndim(value) == 0 else np.array(value)
     newton = int(sum(h.get("newton_passes", 0.0) for h in history))
-    counts = f"{iterations} iterations ({newton} of them Newton steps; {outer} outer)"
+    counts = f"{iterations} iterations ({newton} of them Newton passes; {outer} outer)"
     if converged and certificate.certified:
         message = f"certified: AL-iLQR converged in {counts}"
     else:
