@@ -163,3 +163,51 @@ def test_newton_options_are_validated() -> None:
     for name, value in (("newton_steps", -1), ("newton_violation", -1.0)):
         with pytest.raises(ScenarioError, match=name):
             ilqr.solve_constrained(sc, **{name: value})
+
+
+def test_active_rows_are_the_constraint_gradients_at_their_stage() -> None:
+    """Every kind of row, at base, terminal and refinement check points, against central differences
+    of the constraint values in the variables ``(z_k, w_k)`` of the row's stage."""
+    sc = scenario("paper_obstacle", steps=20)
+    result = ilqr.solve_constrained(sc, certify_result=False)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    mult = ilqr._Multipliers.zeros(P, 10.0)
+    ilqr._add_points(P, mult, np.array([3, 11]), np.array([0.37, 0.81]))  # two refinement points
+    w = to_vector(result.trajectory.u, result.trajectory.U)
+    z = ilqr._simulate(P, w)
+    # A positive multiplier on a few points of every kind puts them in the active set.
+    picked = np.array([1, P.S * 7 + 3, P.C - 1, P.C, P.C + 1])  # base, base, t1, the two extra points
+    mult.obstacle[picked] = 1.0
+    mult.size_max[picked] = 1.0
+    mult.size_min[picked] = 1.0
+    mult.control_u[[2, 9]] = 1.0
+    mult.control_U[[4]] = 1.0
+    mult.target_center = np.asarray(1.0)
+    mult.target_configuration = np.asarray(1.0)
+    v = ilqr._values(P, z, w, None, np.ones((P.points, P.nb), dtype=bool))
+    rows = ilqr._active_rows(P, z, w, v, mult)
+    kinds = {kind for kind, _, _ in rows.blocks}
+    assert kinds == set(P.kinds), kinds
+    assert int(np.sum(rows.stage == P.N)) >= 5  # t1's three state constraints and the two target rows
+    eps = 1e-6
+    checked = 0
+    for b, (kind, first, index) in enumerate(rows.blocks):
+        last = rows.blocks[b + 1][1] if b + 1 < len(rows.blocks) else rows.c.size
+        for i in range(first, last):
+            k = int(rows.stage[i])
+            fd = np.zeros(P.nz + P.nw)
+            for j in range(P.nz + P.nw):
+                values = []
+                for sign in (1.0, -1.0):
+                    zp, wp = z.copy(), w.copy()
+                    if j < P.nz:
+                        zp[k, j] += sign * eps
+                    elif k < P.N:
+                        wp[k, j - P.nz] += sign * eps
+                    vp = ilqr._values(P, zp, wp, v.obstacle_l, np.ones((P.points, P.nb), dtype=bool))
+                    c = np.atleast_1d(np.asarray(getattr(vp, kind), dtype=float)[index])
+                    values.append(float(c[i - first]))
+                fd[j] = (values[0] - values[1]) / (2 * eps)
+            assert np.allclose(rows.a[i], fd, atol=2e-6 * (1.0 + np.abs(fd).max())), (kind, i, rows.a[i], fd)
+            checked += 1
+    assert checked == rows.c.size
