@@ -27,9 +27,12 @@ ellipsoid_planner:
     layout: []                     # members' body coordinates, flat (x1, y1, x2, y2, ...); needed with use_feedback
     tube_markers: 12                # ellipses drawn along the planned tube in container/markers
     # With a target in the scenario, the manoeuvre starts once the first `obstacles` message is
-    # in and container/setpoint has `start_subscribers` subscribers, or after `start_wait` seconds.
+    # in and container/setpoint has had `start_subscribers` subscribers for `start_settle`
+    # seconds (a subscription can learn of the publisher later than the publisher of it),
+    # or after `start_wait` seconds.
     start_wait: 2.0
     start_subscribers: 1
+    start_settle: 1.0
     # target_tolerance:             # the target set M of a target from the topic (default: the scenario's)
     #   center: 0.05
     #   configuration: 0.05

@@ -165,3 +165,17 @@ def test_resolve_path_cwd_then_package(tmp_path: Path, monkeypatch: pytest.Monke
     assert found.is_absolute() and found.is_file()
     assert ns.resolve_path("config/nothing_here.yaml") == Path("config/nothing_here.yaml")
     assert ns.resolve_path(os.fspath(tmp_path / "local.yaml")) == tmp_path / "local.yaml"
+
+
+def test_errors_from_a_context_shut_down_by_a_signal_count_as_a_stop() -> None:
+    """After SIGINT/SIGTERM rclpy's context is down and a take interrupted by the signal raises
+    RCLError or pybind11's RuntimeError: a stop. With the context up, or another error, it is not."""
+    interrupted = RuntimeError("Unable to convert call argument '0' to Python object")
+    assert not rclpy.ok()
+    assert ns._is_context_shutdown_error(interrupted)
+    assert not ns._is_context_shutdown_error(ValueError("a bug"))
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        assert not ns._is_context_shutdown_error(interrupted)  # a real fault while running
+    finally:
+        rclpy.try_shutdown()

@@ -60,6 +60,7 @@ def test_overrides_replace_single_fields() -> None:
         ("use_feedback", "yes"),
         ("layout", [0.1, 0.2, 0.3]),  # not 2 per member
         ("tube_markers", -1),
+        ("start_settle", -0.5),
         ("scenario", "/no/such/scenario.yaml"),
     ],
 )

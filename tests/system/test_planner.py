@@ -115,6 +115,32 @@ def test_setpoints_arrive_at_the_publish_rate(tmp_path: Path, start_node: Any, w
     assert np.linalg.det(X) > 0
 
 
+def test_the_manoeuvre_starts_start_settle_seconds_after_its_subscribers_match(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    """A subscription can learn of the publisher later than the publisher of it: the planner holds the
+    start for ``start_settle`` after the match (its log's clock), and the probe sees every setpoint of
+    the manoeuvre from the first one at the initial state."""
+    scenario = write_scenario(tmp_path)
+    watch.publish("obstacles", obstacle_array())
+    settle = 1.5
+    planner = start_node(
+        "planner",
+        PLANNER_YAML,
+        {"scenario": str(scenario), "start_wait": 20.0, "start_settle": settle, "method": "paper"},
+    )
+    stamp = r"\[(\d+\.\d+)\] \[ellipsoid_planner\]: "
+    matched = planner.wait_for_log(stamp + "container/setpoint: 1 subscriber", 30.0)
+    moving = planner.wait_for_log(stamp + "phase: moving", 30.0)
+    waited = float(moving.group(1)) - float(matched.group(1))
+    print(f"matched to moving: {waited:.3f} s (start_settle {settle} s)")
+    assert waited >= settle - 0.05
+    setpoints = watch.received["container/setpoint"]
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 30.0, "the manoeuvre to end")
+    first_q, _ = conv.ellipsoid_from_pose_covariance(setpoints[0].msg, 2, "map")
+    np.testing.assert_allclose(first_q, [0.0, 0.0], atol=1e-12)  # the start, not somewhere under way
+
+
 def test_with_an_obstacle_on_the_topic_the_container_stays_clear_and_ends_in_the_target_set(
     tmp_path: Path, start_node: Any, watch: Any
 ) -> None:

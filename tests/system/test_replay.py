@@ -196,7 +196,8 @@ def test_replay_drives_the_formation_agent_to_the_same_goals_as_the_live_run(
     live_agent.wait_for_log("formation_agent ready", timeout=30)
     recorder.wait_for_log(r"recording /formation/goals", timeout=30)
     # the manoeuvre starts once both the recorder and the agent listen to the setpoints
-    planner = start_node("planner", CONFIG / "planner.yaml", {"start_subscribers": 2})
+    # start_wait long enough for a slow discovery on a loaded machine (the default 2 s is not)
+    planner = start_node("planner", CONFIG / "planner.yaml", {"start_subscribers": 2, "start_wait": 20.0})
     recorder.wait_for_log(r"recording /container/setpoint", timeout=30)
     probe.wait_for(lambda: _planner_phase(probe) == "holding", 60, "the planner to reach its hold")
     mcap = folder / "live_0.mcap"

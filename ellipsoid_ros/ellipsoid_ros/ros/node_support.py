@@ -414,7 +414,15 @@ def resolve_path(path: str | os.PathLike[str]) -> Path:
 
 
 def _is_context_shutdown_error(exc: BaseException) -> bool:
-    return type(exc).__name__ == "RCLError" and not rclpy.ok()
+    """An error that ``spin`` raises because a signal shut the context down under it.
+
+    rclpy's SIGINT/SIGTERM handler shuts the context down and then Python raises
+    ``KeyboardInterrupt`` wherever the main thread is; inside a subscription's take that
+    surfaces as an ``RCLError`` or as pybind11's ``RuntimeError`` ("Unable to convert call
+    argument '0' to Python object": the message conversion was interrupted). Either is a
+    stop, not a fault, once the context is down.
+    """
+    return isinstance(exc, RuntimeError) and not rclpy.ok()
 
 
 def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None, name: str = "") -> int:

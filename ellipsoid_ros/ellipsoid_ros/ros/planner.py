@@ -91,6 +91,7 @@ class PlannerConfig:
     estimate_obstacle_velocity: bool
     solver_process: bool
     start_subscribers: int
+    start_settle: float
     target_tolerance_center: float
     target_tolerance_configuration: float
 
@@ -226,6 +227,7 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         estimate_obstacle_velocity=_flag(values, "estimate_obstacle_velocity"),
         solver_process=_flag(values, "solver_process"),
         start_subscribers=start_subscribers,
+        start_settle=_number(values, "start_settle", minimum=0.0),
         target_tolerance_center=_number(values, "target_tolerance.center", minimum=0.0, strict=True),
         target_tolerance_configuration=_number(
             values, "target_tolerance.configuration", minimum=0.0, strict=True
@@ -256,6 +258,7 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "estimate_obstacle_velocity": True,
         "solver_process": True,
         "start_subscribers": 1,
+        "start_settle": 1.0,
         "target_tolerance.center": target.tolerance_center if target else 0.05,
         "target_tolerance.configuration": target.tolerance_configuration if target else 0.05,
     }
@@ -374,6 +377,7 @@ class PlannerNode(Node):
         self._mono_start = self._created = time.monotonic()
         self._clock_started = scenario.target is None
         self._obstacles_seen = False
+        self._matched_since: float | None = None  # since when start_subscribers are matched
         self.manoeuvre = Manoeuvre(self.config.base, self._options(self.config))
 
         self._pub_setpoint = self.create_publisher(
@@ -688,20 +692,35 @@ class PlannerNode(Node):
         """Seconds the first plan still waits (``start_wait`` at most).
 
         With a target in the scenario the manoeuvre starts when the first ``obstacles``
-        message is in and ``container/setpoint`` has ``start_subscribers`` subscribers
-        (the formation agent, a recorder), so nobody misses its beginning.
+        message is in and ``container/setpoint`` has had ``start_subscribers`` subscribers
+        (the formation agent, a recorder) for ``start_settle`` seconds, so nobody misses its
+        beginning: the publisher's match count says the publisher knows a subscription, and
+        the subscription can take longer (under load, up to seconds) to know the publisher;
+        what is published before that is lost to it.
         """
         if self._clock_started:
             return 0.0
-        remaining = self._created + self.config.start_wait - time.monotonic()
+        now = time.monotonic()
+        remaining = self._created + self.config.start_wait - now
         if remaining <= 0.0:
             return 0.0
         # Matched subscriptions of the publisher itself, not the graph's count, which can run ahead
         # of the endpoint match (a setpoint sent in between would be lost to that subscriber).
+        wanted = self.config.start_subscribers
         matched = self._pub_setpoint.get_subscription_count()
-        if self._obstacles_seen and matched >= self.config.start_subscribers:
+        if not (self._obstacles_seen and matched >= wanted):
+            self._matched_since = None
+            return min(remaining, 0.05)
+        if wanted <= 0:
             return 0.0
-        return min(remaining, 0.05)
+        if self._matched_since is None:
+            self._matched_since = now
+            self.get_logger().info(
+                f"container/setpoint: {matched} subscriber(s) matched; "
+                f"the manoeuvre starts in {self.config.start_settle:g} s"
+            )
+        settle = self._matched_since + self.config.start_settle - now
+        return 0.0 if settle <= 0.0 else min(remaining, settle, 0.05)
 
     # ------------------------------------------------------------------ outputs
 

@@ -88,6 +88,12 @@ SPECS = [
         read_only=True,
     ),
     ParameterSpec("wait_timeout", 10.0, "seconds to wait for subscribers at most", check=greater_than(0.0)),
+    ParameterSpec(
+        "settle",
+        1.0,
+        "seconds to wait once the subscribers are matched (their side of the match can lag behind)",
+        check=at_least(0.0),
+    ),
 ]
 
 
@@ -109,6 +115,7 @@ class Replay(Node):
         self.delay = float(values["delay"])
         self.wait_for_subscribers = int(values["wait_for_subscribers"])
         self.wait_timeout = float(values["wait_timeout"])
+        self.settle = float(values["settle"])
         try:
             self.reader = BagReader(values["recording"])
             wanted = [t for t in values["topics"] if t]
@@ -142,11 +149,18 @@ class Replay(Node):
         return False
 
     def _wait_for_matches(self) -> None:
+        """Until every volatile topic has its subscribers, then ``settle`` seconds more.
+
+        The publisher's match count says the publisher knows the subscription; the subscription
+        can take longer to know the publisher (under load, up to seconds), and what is published
+        before that is lost to it. ``settle`` covers that lag.
+        """
         if self.wait_for_subscribers <= 0:
             return
         deadline = time.monotonic() + self.wait_timeout
         while self._ok() and time.monotonic() < deadline:
             if not self._unmatched():
+                self._sleep_until(time.monotonic() + self.settle)
                 return
             time.sleep(0.02)
         missing = self._unmatched()
