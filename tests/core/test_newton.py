@@ -211,3 +211,22 @@ def test_active_rows_are_the_constraint_gradients_at_their_stage() -> None:
             assert np.allclose(rows.a[i], fd, atol=2e-6 * (1.0 + np.abs(fd).max())), (kind, i, rows.a[i], fd)
             checked += 1
     assert checked == rows.c.size
+
+
+def test_far_points_are_judged_by_a_lower_bound_of_the_signed_distance() -> None:
+    """Points the solver does not evaluate exactly (inactive by a wide margin) get a constraint value no
+    smaller than the exact one: the bound never hides a violation, and such points are inactive."""
+    from ellipsoid_ros.core.ellipsoid import signed_distances
+
+    sc = scenario("paper_obstacle", steps=40)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    rng = np.random.default_rng(8)
+    w = ilqr._unconstrained_controls(P) + 0.5 * rng.normal(size=(P.N, P.nw))
+    z = ilqr._simulate(P, w)
+    v = ilqr._values(P, z, w, None)
+    exact = signed_distances(v.qc, np.einsum("kij,klj->kil", v.Xc, v.Xc), P.q_b[:, 0], P.Q_b[0]).values
+    c_exact = P.delta + P.margin - exact
+    assert np.all(v.obstacle[:, 0] >= c_exact - 1e-9)
+    far = v.obstacle[:, 0] < -ilqr._FAR
+    assert far.any() and (~far).any()  # both kinds of points are in this path
+    assert np.all(c_exact[far] < -ilqr._FAR)
