@@ -29,7 +29,8 @@ def scenario(name: str, steps: int | None = None) -> Scenario:
 def model_at(sc: Scenario) -> tuple[ilqr._Problem, ilqr._Derivatives, ilqr._Backward]:
     """The Newton model at a solution of ``sc`` (active constraints, positive multipliers).
 
-    Multipliers of points the refinement added are left out (the problem here has none).
+    Multipliers of points the refinement added are left out: the tests need a model at a real point
+    with active constraints, not the solver's exact one.
     """
     result = ilqr.solve_constrained(sc, certify_result=False)
     P = ilqr._problem(sc, ilqr.ConstrainedOptions())
