@@ -442,6 +442,16 @@ class _Multipliers:
 # --------------------------------------------------------------------------- evaluation
 
 
+#: Constraints on the check-point states; their first entry, the fixed initial state, is not enforced.
+_STATE_KINDS = ("size_max", "size_min", "obstacle")
+
+
+def _enforced(kind: str, values: Any) -> FloatArray:
+    """``values`` of one constraint kind without the initial state's entry (which nothing can change)."""
+    array = np.asarray(values, dtype=np.float64)
+    return array[1:] if kind in _STATE_KINDS else array
+
+
 @dataclass
 class _Values:
     """Constraint values (tightened, ``≤ 0`` is satisfied) along one trajectory."""
@@ -462,14 +472,10 @@ class _Values:
     oriented: bool  # det X > 0 at every check point (the shape factor never degenerates)
 
     def violations(self, P: _Problem) -> dict[str, float]:
-        out = {}
-        for kind in P.kinds:
-            if kind in ("size_max", "size_min", "obstacle"):
-                value = getattr(self, kind)[1:]
-                out[kind] = max(0.0, float(np.max(value, initial=-np.inf)))
-            else:
-                out[kind] = max(0.0, float(np.max(getattr(self, kind))))
-        return out
+        return {
+            kind: max(0.0, float(np.max(_enforced(kind, getattr(self, kind)), initial=-np.inf)))
+            for kind in P.kinds
+        }
 
 
 def _check_states(P: _Problem, z: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -604,13 +610,8 @@ def _merit(P: _Problem, v: _Values, mult: _Multipliers) -> float:
     """The augmented Lagrangian ``J + Σ`` of :func:`_scalar_terms` over all constraints."""
     total = v.cost
     for kind in P.kinds:
-        rho = mult.rho[kind]
-        lam = getattr(mult, kind)
-        c = getattr(v, kind)
-        if kind in ("size_max", "size_min", "obstacle"):
-            total += float(np.sum(_scalar_terms(lam[1:], c[1:], rho)[0]))
-        else:
-            total += float(np.sum(_scalar_terms(lam, c, rho)[0]))
+        lam, c = _enforced(kind, getattr(mult, kind)), _enforced(kind, getattr(v, kind))
+        total += float(np.sum(_scalar_terms(lam, c, mult.rho[kind])[0]))
     return total
 
 
@@ -932,15 +933,14 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
     )
 
 
-def _rollout(
-    P: _Problem, z: FloatArray, w: FloatArray, bw: _Backward, step: float
-) -> tuple[FloatArray, FloatArray]:
+def _rollout(P: _Problem, z: FloatArray, w: FloatArray, bw: _Backward) -> tuple[FloatArray, FloatArray]:
+    """The full step of ``bw`` in closed loop from ``(z, w)`` (the line search scales it: it is linear)."""
     N = P.N
     z_new = np.empty_like(z)
     w_new = np.empty_like(w)
     z_new[0] = P.z0
     Az, Bz = P.Az, P.Bz
-    w_ff = w + step * bw.d
+    w_ff = w + bw.d
     for k in range(N):
         wk = w_ff[k] + bw.K[k] @ (z_new[k] - z[k])
         w_new[k] = wk
@@ -1123,13 +1123,7 @@ def _qp_multipliers(G: FloatArray, r: FloatArray, lam: FloatArray) -> FloatArray
 
 def _total_violation(P: _Problem, v: _Values) -> float:
     """``Σ max(c, 0)`` over every constraint (the initial state's excepted)."""
-    total = 0.0
-    for kind in P.kinds:
-        c = np.asarray(getattr(v, kind))
-        if kind in ("size_max", "size_min", "obstacle"):
-            c = c[1:]
-        total += float(np.sum(np.maximum(c, 0.0)))
-    return total
+    return sum(float(np.sum(np.maximum(_enforced(kind, getattr(v, kind)), 0.0))) for kind in P.kinds)
 
 
 def _newton_model(
@@ -1675,7 +1669,7 @@ def _solve(
             accepted = False
             step = 1.0
             # The closed loop is linear in the step (linear dynamics, δz_0 = 0): one rollout serves all.
-            z_full, w_full = _rollout(P, z, w, bw, 1.0)
+            z_full, w_full = _rollout(P, z, w, bw)
             dz_full, dw_full = z_full - z, w_full - w
             for _ in range(12):
                 z_new, w_new = (z_full, w_full) if step == 1.0 else (z + step * dz_full, w + step * dw_full)
@@ -1863,7 +1857,7 @@ def _unconstrained_controls(P: _Problem) -> FloatArray:
     der = _derivatives(bare, z, w, _values(bare, z, w, None), mult)
     bw = _backward(bare, der, 0.0)
     assert bw is not None  # the stage Hessians are h α I + ... ≻ 0
-    return _rollout(bare, z, w, bw, 1.0)[1]
+    return _rollout(bare, z, w, bw)[1]
 
 
 def _state_constraint_values(
@@ -1988,10 +1982,7 @@ def _multipliers_fit(P: _Problem, v: _Values, mult: _Multipliers, slack: float) 
     """The multipliers' constraints are still active along ``v`` (to ``slack`` on average), none violated."""
     if max(v.violations(P).values(), default=0.0) > slack:
         return False
-    weight = 0.0
-    for kind in P.kinds:
-        lam = np.asarray(getattr(mult, kind))
-        weight += float(np.sum(lam[1:] if kind in ("size_max", "size_min", "obstacle") else lam))
+    weight = sum(float(np.sum(_enforced(kind, getattr(mult, kind)))) for kind in P.kinds)
     return weight <= 0.0 or _complementarity_gap(P, v, mult) <= slack * weight
 
 
@@ -1999,10 +1990,7 @@ def _complementarity_gap(P: _Problem, v: _Values, mult: _Multipliers) -> float:
     """``Σ λ_i max(−c_i, 0)`` over all constraints: the multipliers' weight on inactive ones."""
     total = 0.0
     for kind in P.kinds:
-        lam = np.asarray(getattr(mult, kind))
-        c = np.asarray(getattr(v, kind))
-        if kind in ("size_max", "size_min", "obstacle"):
-            lam, c = lam[1:], c[1:]
+        lam, c = _enforced(kind, getattr(mult, kind)), _enforced(kind, getattr(v, kind))
         total += float(np.sum(lam * np.maximum(-c, 0.0)))
     return total
 
@@ -2012,7 +2000,7 @@ def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
         rho = mult.rho[kind]
         lam = getattr(mult, kind)
         c = getattr(v, kind)
-        if kind in ("size_max", "size_min", "obstacle"):
+        if kind in _STATE_KINDS:
             new = np.maximum(0.0, lam + rho * c)
             new[0] = 0.0
             setattr(mult, kind, new)
