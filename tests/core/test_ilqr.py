@@ -382,6 +382,56 @@ def test_warm_start_drops_the_multipliers_of_a_changed_active_set(
     # wedged between the two obstacles; the warm start keeps the previous way round.)
 
 
+def test_warm_start_after_the_obstacle_moved_off_the_path_starts_with_newton_steps(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    """The rock moved 0.15 away across the path: its multipliers sit on constraints gone inactive.
+
+    The previous point is then a KKT point of a nearby problem, and the solve starts with the Newton
+    steps, from the previous multipliers; it must reach the cold solve's optimum, in fewer iterations.
+    """
+    rock = paper_scenario.obstacles[0]
+    across = np.array([-1.0, 1.0]) / math.sqrt(2.0)  # normal to the straight path from q0 to q_T
+    moved = paper_scenario.replace(obstacles=(dataclasses.replace(rock, center=rock.center + 0.15 * across),))
+    warm = solve_constrained(moved, warm_start=paper_result)
+    cold = solve_constrained(moved)
+    assert_safe(moved, warm)
+    assert warm.details["warm_multipliers"] == "kept, Newton first"
+    assert warm.converged and "warm_multipliers_abandoned_after" not in warm.details
+    assert "newton_passes" in warm.details["history"][0] and warm.details["history"][0]["iterations"] == 0
+    assert warm.iterations < cold.iterations
+    assert abs(warm.details["objective"] - cold.details["objective"]) <= 1e-6 * cold.details["objective"]
+    # Without Newton steps there is nothing to start with: the multipliers are dropped as before.
+    plain = solve_constrained(moved, warm_start=paper_result, newton_steps=0, certify_result=False)
+    assert plain.details["warm_multipliers"] == "dropped"
+
+
+def test_warm_controls_of_a_shifted_replan_are_the_policy_stepped(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    """The warm start's closed loop on a grid shifted by whole steps, as one affine recursion, is the
+    previous policy stepped in the new problem; off the grid or saturated it is not affine (``None``)."""
+    from ellipsoid_ros.core import ilqr
+
+    policy = paper_result.policy
+    assert isinstance(policy, FeedbackPolicy)
+    shifted = replan_later(paper_scenario, paper_result, 20)
+    shifted = shifted.replace(q0=shifted.q0 + np.array([0.02, -0.01]))  # off the nominal: feedback acts
+    P = ilqr._problem(shifted, ilqr.ConstrainedOptions())
+    fast = ilqr._warm_controls_affine(P, policy)
+    assert fast is not None
+    z = P.z0.copy()
+    for k in range(P.N):
+        w_k = policy.control_vector(float(P.t[k]), z)
+        assert np.allclose(fast[k], w_k, rtol=0.0, atol=1e-10)
+        z = P.Az @ z + P.Bz @ w_k
+    off_grid = shifted.replace(t0=shifted.t0 + 0.3 * paper_scenario.h, steps=shifted.steps - 1)
+    assert ilqr._warm_controls_affine(ilqr._problem(off_grid, ilqr.ConstrainedOptions()), policy) is None
+    largest = float(np.linalg.norm(fast[:, : P.m], axis=1).max())
+    tight = dataclasses.replace(policy, mu=0.9 * largest)
+    assert ilqr._warm_controls_affine(P, tight) is None
+
+
 def test_converged_solution_leaves_no_multiplier_on_an_inactive_constraint(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:

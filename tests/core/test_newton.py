@@ -7,6 +7,7 @@ augmented-Lagrangian iterations alone, in fewer iterations.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from pathlib import Path
 
@@ -115,6 +116,54 @@ def test_qp_multipliers_are_those_of_the_step_quadratic_program() -> None:
         mu = ilqr._qp_multipliers(G, r, lam)
         assert mu is not None
         assert np.allclose(mu, brute_force_qp(H, g0, J, c), atol=1e-7)
+
+
+def test_second_order_correction_zeroes_the_active_rows_to_first_order() -> None:
+    """``J_A δ_c = −c_A(trial)`` on the rows the QP keeps active, with ``J δ_c`` formed from the rows'
+    own gradients at their stages (not from ``G``), so the responses' sign and layout are checked."""
+    sc = scenario("paper_obstacle", steps=12)
+    result = ilqr.solve_constrained(sc, certify_result=False)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    w = to_vector(result.trajectory.u, result.trajectory.U)
+    z = ilqr._simulate(P, w)
+    mult = ilqr._Multipliers.zeros(P, 10.0)
+    obstacle = np.asarray(result.details["multipliers"]["obstacle"], dtype=float)[: P.C]
+    mult.obstacle = obstacle
+    values = ilqr._values(P, z, w, None, mult.obstacle > 0)
+    rows = ilqr._active_rows(P, z, w, values, mult)
+    assert rows.c.size > 0
+    _, bw = ilqr._newton_model(P, z, w, values, mult)
+    assert bw is not None
+    M = rows.c.size
+    Rz = np.zeros((P.N + 1, P.nz, M + 1))
+    Rw = np.zeros((P.N, P.nw, M + 1))
+    cols = np.arange(1, M + 1)
+    Rz[rows.stage, :, cols] = rows.a[:, : P.nz]
+    inner = rows.stage < P.N
+    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, P.nz :]
+    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
+    Y = np.concatenate([dz[: P.N], dw], axis=1)
+    Y = np.concatenate([Y, np.concatenate([dz[P.N :], np.zeros((1, P.nw, M + 1))], axis=1)])
+    G = -np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])[:, 1:]
+    G = 0.5 * (G + G.T)
+    lam = rows.lam.copy()
+    # A trial point whose clearances all came out 0.01 short (the curvature the step missed).
+    trial = dataclasses.replace(values, obstacle=values.obstacle + 0.01)
+    correction = ilqr._second_order_correction(P, rows, lam, G, dz, dw, trial)
+    assert correction is not None
+    cz, cw = correction
+    Yc = np.zeros((P.N + 1, P.nz + P.nw))
+    Yc[:, : P.nz] = cz
+    Yc[: P.N, P.nz :] = cw
+    J_delta = np.einsum("iy,iy->i", rows.a, Yc[rows.stage])
+    active = lam > 0.0
+    c_trial = rows.c + 0.01
+    y = np.linalg.lstsq(G[np.ix_(active, active)], c_trial[active], rcond=1e-10)[0]
+    assert np.allclose(J_delta[active], -G[np.ix_(active, active)] @ y, atol=1e-9)
+    residual = np.linalg.norm(J_delta[active] + c_trial[active])
+    if np.linalg.cond(G[np.ix_(active, active)]) < 1e8:
+        assert residual <= 1e-7 * np.linalg.norm(c_trial[active])
+    assert ilqr._second_order_correction(P, rows, np.zeros_like(lam), G, dz, dw, trial) is None
 
 
 def test_newton_steps_reach_the_same_optimum_in_fewer_iterations() -> None:

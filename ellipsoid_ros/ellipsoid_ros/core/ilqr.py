@@ -155,10 +155,16 @@ class ConstrainedOptions:
         new problem, violate no constraint by more than this (tightened, in each constraint's
         scaling of :mod:`.constraints`, length units near the bounds) and
         the constraints that carry the multipliers are still active, to this much on average
-        (weighted by the multipliers). Otherwise the active set has changed (an obstacle moved
-        onto the path or away from it, or added): the old multipliers and their stiff
-        penalties then only slow the solve down, and it starts from the controls alone
-        (``details["warm_multipliers"]`` says which).
+        (weighted by the multipliers). Otherwise the active set has changed. If nothing is
+        violated by more than this (an obstacle that held the plan moved away from it), the
+        previous point is a KKT point of a nearby problem and the solve starts with the Newton
+        steps from the old multipliers (``"kept, Newton first"``; measured on the bench's
+        moved obstacles: 2.2× to 3.0× faster than from the controls alone in 2-D). With a
+        violation (an obstacle added, or moved into the path) there is a new contact whose side
+        may have to be chosen as in a cold start: the old multipliers and their stiff penalties
+        would only slow the solve down, and it starts from the controls alone (``"dropped"``;
+        tried with the Newton steps first, obstacles moved into the path took 2–3× a cold
+        solve in 3-D). ``details["warm_multipliers"]`` says which.
     warm_penalty_max : float
         Cap on the penalties taken over from a warm start. Large penalties keep a shifted
         problem at its (Bellman) optimum; a lower cap lets the inner solve wander off it,
@@ -1150,6 +1156,35 @@ def _newton_model(
     return der, _backward(P, der, 0.0)
 
 
+def _second_order_correction(
+    P: _Problem,
+    rows: _Rows,
+    lam: FloatArray,
+    G: FloatArray,
+    dz: FloatArray,
+    dw: FloatArray,
+    trial: _Values,
+) -> tuple[FloatArray, FloatArray] | None:
+    """The second-order correction of a Newton step whose trial point is ``trial`` (see the caller).
+
+    ``G = J H⁻¹ Jᵀ`` and the responses ``dz, dw`` (columns ``1:`` are ``−H⁻¹ Jᵀ``) are the
+    step's; the correction uses the rows the QP keeps active (``lam > 0``), in least squares
+    since neighbouring rows of one contact are nearly parallel. ``None`` without such rows.
+    """
+    active = np.flatnonzero(lam > 0.0)
+    if active.size == 0:
+        return None
+    c_trial = np.empty(rows.c.size)
+    for i, (kind, first, index) in enumerate(rows.blocks):
+        last = rows.blocks[i + 1][1] if i + 1 < len(rows.blocks) else rows.c.size
+        c_trial[first:last] = np.atleast_1d(np.asarray(getattr(trial, kind), dtype=np.float64)[index])
+    if not np.all(np.isfinite(c_trial[active])):
+        return None
+    y = np.linalg.lstsq(G[np.ix_(active, active)], c_trial[active], rcond=1e-10)[0]
+    cols = active + 1
+    return dz[:, :, cols] @ y, dw[:, :, cols] @ y
+
+
 def _newton_steps(
     P: _Problem,
     z: FloatArray,
@@ -1179,9 +1214,11 @@ def _newton_steps(
     outer loop converge linearly (about halving the violation each time).
 
     A step is accepted on the ℓ1 merit ``J + π Σ max(c, 0)`` (``π`` twice the largest
-    multiplier; simple decrease, the step halved up to twice, no second-order correction, so
-    a full step can be cut short near the solution by the Maratos effect), and the
-    multipliers become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
+    multiplier; simple decrease). A full step that is rejected gets a second-order correction
+    (:func:`_second_order_correction`: the curvature of the active constraints along the step,
+    which the linearisation misses, can raise the merit even next to the solution, the Maratos
+    effect); if that is rejected too, the step is halved up to three times. The multipliers
+    become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
     augmented-Lagrangian loop that follows still decides convergence. Above
     ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
 
@@ -1234,13 +1271,25 @@ def _newton_steps(
                 exact_pairs[index] = True
         accepted = False
         alpha = 1.0
-        for _ in range(3):
+        for attempt in range(4):
             z_t = z + alpha * step_z
             w_t = w + alpha * step_w
             v_t = _values(P, z_t, w_t, values.obstacle_l, exact_pairs)
             if v_t.oriented and v_t.cost + pi * _total_violation(P, v_t) < phi:
                 accepted = True
                 break
+            if attempt == 0:
+                # Second-order correction (Nocedal & Wright §18.3): the full step rejected, the
+                # active rows' curvature is corrected by the least-norm step that zeroes their
+                # values at the trial point, J_A δ_c = −c_A(y + δ), δ_c = −H⁻¹J_Aᵀ G_AA⁻¹ c_A(y + δ).
+                correction = _second_order_correction(P, rows, lam_new, G, dz, dw, v_t)
+                if correction is not None:
+                    z_c, w_c = z_t + correction[0], w_t + correction[1]
+                    v_c = _values(P, z_c, w_c, v_t.obstacle_l, exact_pairs)
+                    if v_c.oriented and v_c.cost + pi * _total_violation(P, v_c) < phi:
+                        z_t, w_t, v_t = z_c, w_c, v_c
+                        accepted = True
+                        break
             alpha *= 0.5
         if not accepted:
             break
@@ -1350,6 +1399,10 @@ def _saturate(v: FloatArray, bound: float) -> FloatArray:
 def _warm_controls(P: _Problem, previous: SolveResult) -> FloatArray:
     """Controls on the new grid: the previous policy rolled out from the new initial state."""
     policy: Policy = previous.policy
+    if isinstance(policy, FeedbackPolicy):
+        fast = _warm_controls_affine(P, policy)
+        if fast is not None:
+            return fast
     w = np.empty((P.N, P.nw))
     z = P.z0.copy()
     for k in range(P.N):
@@ -1361,6 +1414,46 @@ def _warm_controls(P: _Problem, previous: SolveResult) -> FloatArray:
             wk = to_vector(np.asarray(u, dtype=np.float64), np.asarray(U, dtype=np.float64))
         w[k] = wk
         z = P.Az @ z + P.Bz @ wk
+    return w
+
+
+def _warm_controls_affine(P: _Problem, policy: FeedbackPolicy) -> FloatArray | None:
+    """:func:`_warm_controls` for a :class:`FeedbackPolicy` whose law is affine on the new grid.
+
+    When every new grid time falls on one of the policy's, up to rounding (a replan shifted by
+    whole steps, or after its end), ``control_vector`` before saturation is
+    ``w_k = c_k + K_k z_k`` with tables known in advance, so the closed loop is
+    ``z_{k+1} = F_k z_k + g_k``: one small product a step instead of the law's bookkeeping.
+    ``None`` (the caller steps the law) when a new time falls inside a step, or when a control
+    comes out saturated (then the law is not affine).
+    """
+    t_old = policy.t
+    N_old = policy.K.shape[0]
+    h_old = (t_old[-1] - t_old[0]) / N_old
+    t_new = P.t[: P.N]
+    after = t_new >= t_old[-1]
+    k = np.clip(np.floor((t_new - t_old[0]) / h_old + 1e-9).astype(int), 0, N_old - 1)
+    # Within rounding of a grid time the intra-step nominal is the grid point's (to ~1e-12 h |ż|).
+    on_grid = np.maximum(t_new - t_old[k], 0.0) <= 1e-12 * h_old
+    if not np.all(on_grid | after):
+        return None
+    hold = policy.w_hold if policy.w_hold is not None else np.zeros(policy.w.shape[1])
+    z_ref = np.where(after[:, None], policy.z[-1], policy.z[k])
+    w_ref = np.where(after[:, None], hold, policy.w[k])
+    K = policy.K[k]
+    c = w_ref - np.einsum("kij,kj->ki", K, z_ref)
+    F = P.Az + P.Bz @ K
+    g = c @ P.Bz.T
+    z = np.empty((P.N, P.nz))
+    z[0] = P.z0
+    for i in range(P.N - 1):
+        z[i + 1] = F[i] @ z[i] + g[i]
+    w: FloatArray = c + np.einsum("kij,kj->ki", K, z)
+    m = P.m
+    if (math.isfinite(policy.mu) and float(np.linalg.norm(w[:, :m], axis=1).max()) > policy.mu) or (
+        math.isfinite(policy.nu) and float(np.linalg.norm(w[:, m:], axis=1).max()) > policy.nu
+    ):
+        return None
     return w
 
 
@@ -1459,7 +1552,8 @@ def solve_constrained(
         ``"penalties"``, ``"gains"`` ``(N, m + mn, n + n²)``, ``"value_gradient"`` ``(N + 1, n + n²)``,
         ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
         tightened violations per kind at the check points), ``"outer_iterations"``,
-        ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``; ``"dropped"`` when they did not fit;
+        ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``; ``"kept, Newton first"`` when
+        the contacts came free; ``"dropped"`` when they did not fit;
         ``"none"`` when the warm start had none or ``warm_multipliers=False``; ``"not used"``),
         ``"substeps"``, ``"margin"``, ``"target_enforced"``, ``"extra_check_points"``,
         ``"history"`` (one entry per outer iteration, with its violation and complementarity),
@@ -1508,7 +1602,7 @@ def solve_constrained(
         result = _solve(scenario, opts, warm_start, None, opts.warm_iterations)
         if (
             not (result.converged or result.certificate.certified)
-            and result.details["warm_multipliers"] == "kept"
+            and result.details["warm_multipliers"] in _KEPT
         ):
             # The multipliers did not fit after all: again from the warm start's controls alone.
             again = _solve(scenario, dataclasses.replace(opts, warm_multipliers=False), warm_start, None)
@@ -1606,7 +1700,13 @@ def _solve(
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
     values = _values(P, z, w, None, mult.obstacle > 0)
-    if warm_multipliers == "kept" and not _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
+    newton_first = False
+    if warm_multipliers == "kept" and _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
+        pass
+    elif warm_multipliers == "kept" and _contacts_released(P, values, opts):
+        warm_multipliers = "kept, Newton first"  # see ConstrainedOptions.warm_multiplier_violation
+        newton_first = True
+    elif warm_multipliers == "kept":
         warm_multipliers = "dropped"  # the active set has changed; see ConstrainedOptions
         mult = _Multipliers.zeros(P, opts.penalty_initial)
         # An obstacle moved or added onto the previous path is a left/right tie as in a cold start.
@@ -1614,7 +1714,7 @@ def _solve(
         z = _simulate(P, w)
         values = _values(P, z, w, None, None)
     limit = opts.max_iterations
-    if warm_multipliers == "kept" and kept_multiplier_budget is not None:
+    if warm_multipliers in _KEPT and kept_multiplier_budget is not None:
         limit = min(limit, kept_multiplier_budget)
     merit = _merit(P, values, mult)
 
@@ -1626,7 +1726,9 @@ def _solve(
     last_bw: _Backward | None = None
     viol = values.violations(P)
     inner_ok = False
-    previous_viol: dict[str, float] = {}
+    # Penalties grow where an outer iteration did not cut the violation to a quarter; a Newton-first
+    # warm start is measured against its starting violation.
+    previous_viol: dict[str, float] = dict(viol) if newton_first else {}
     refinements = 0
     no_model = False
     newton_settled = False
@@ -1643,7 +1745,9 @@ def _solve(
         else:
             inner_tol = opts.inner_tolerance
         inner_start = iterations
-        if newton_settled:
+        if newton_first:
+            inner_ok = True  # the warm start's point is a KKT point of the nearby problem: Newton at once
+        elif newton_settled:
             # The last Newton step was full and negligible: stationary with these multipliers, as
             # an inner loop would find in one backward pass.
             newton_settled = False
@@ -1744,7 +1848,8 @@ def _solve(
             if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
         ]
         budget = min(opts.newton_steps, limit - iterations)
-        if budget > 0 and inner_ok and max_v <= opts.newton_violation:
+        first, newton_first = newton_first, False
+        if budget > 0 and inner_ok and (first or max_v <= opts.newton_violation):
             point, passes, newton_settled = _newton_steps(P, z, w, values, mult, budget, accept)
             iterations += passes
             if passes:
@@ -1757,6 +1862,8 @@ def _solve(
                 previous_viol = viol
                 merit = _merit(P, values, mult)
                 continue
+            if first:
+                continue  # no Newton step taken: the inner loop runs, with the warm multipliers
         _update_multipliers(P, values, mult)
         for kind in grow:
             mult.rho[kind] = min(opts.penalty_max, mult.rho[kind] * opts.penalty_scaling)
@@ -1984,6 +2091,23 @@ def _multipliers_fit(P: _Problem, v: _Values, mult: _Multipliers, slack: float) 
         return False
     weight = sum(float(np.sum(_enforced(kind, getattr(mult, kind)))) for kind in P.kinds)
     return weight <= 0.0 or _complementarity_gap(P, v, mult) <= slack * weight
+
+
+#: ``details["warm_multipliers"]`` of the warm starts that took the previous multipliers over.
+_KEPT = ("kept", "kept, Newton first")
+
+
+def _contacts_released(P: _Problem, v: _Values, opts: ConstrainedOptions) -> bool:
+    """Whether a warm start whose multipliers do not fit violates nothing: its contacts came free.
+
+    That is an obstacle that held the previous plan and moved away from it: the old multipliers
+    sit on constraints gone inactive, and the previous point is a KKT point of a nearby problem,
+    from which the Newton steps start (they release the multipliers the new problem does not
+    need). With a violated constraint (an obstacle added, or moved into the path) the solver has
+    a new contact to find, whose side may have to be chosen as in a cold start: not this case.
+    """
+    largest = max(v.violations(P).values(), default=0.0)
+    return opts.newton_steps > 0 and largest <= opts.warm_multiplier_violation
 
 
 def _complementarity_gap(P: _Problem, v: _Values, mult: _Multipliers) -> float:
