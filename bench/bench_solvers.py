@@ -71,6 +71,12 @@ REFINE_MAX_S = 30.0
 #: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
 SLOW_SOLVE_S = 5.0
 
+#: The project's solves repeat for at least this long in all (and ``repeats`` times), at most
+#: ``PROJECT_MAX_RUNS`` times: a median of three 30 ms solves sits inside one slow stretch of a
+#: shared machine, IPOPT's solves of 0.4–40 s each average over it.
+PROJECT_MIN_TOTAL_S = 1.0
+PROJECT_MAX_RUNS = 30
+
 
 def _optional(module: str, name: str) -> Any:
     """``module.name`` if it can be imported (the project's solvers land while the bench is written)."""
@@ -336,9 +342,9 @@ def _ipopt_runs(
 def _project_run(
     solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None
 ) -> tuple[dict[str, Any], Any]:
-    times = []
+    times: list[float] = []
     result = None
-    for _ in range(repeats):
+    while len(times) < repeats or (sum(times) < PROJECT_MIN_TOTAL_S and len(times) < PROJECT_MAX_RUNS):
         started = time.perf_counter()
         result = solve_constrained(scenario, warm_start=warm_start)
         times.append(time.perf_counter() - started)

@@ -339,7 +339,9 @@ def _constrained_section(data: Any) -> list[str]:
     lines = [
         "### Constrained method vs IPOPT (exact clearance), cold and warm",
         "",
-        f"Median of {data['repeats']} runs each (a solve over 5 s runs once). "
+        f"Median of {data['repeats']} runs each (a solve over 5 s runs once); the project's solves "
+        "repeat until they have taken 1 s in all (at most 30 runs; `runs` in the results file), since "
+        "a median of three 30 ms solves can sit inside one slow stretch of this shared machine. "
         "Project = `core.ilqr.solve_constrained` (wall time of the "
         "call); IPOPT = its own `t_wall_total`, the faster of its `monotone` (default) and `adaptive` "
         "barrier strategies among those that succeeded (both listed), with check-point refinement like the "

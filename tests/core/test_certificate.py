@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from ellipsoid_ros.core.certificate import certify, unchecked_certificate
+from ellipsoid_ros.core.certificate import (
+    _singular_values,
+    _smallest_eigenvalues,
+    certify,
+    unchecked_certificate,
+)
 from ellipsoid_ros.core.dynamics import discretize
 from ellipsoid_ros.core.ellipsoid import signed_distance
 from ellipsoid_ros.core.errors import EllipsoidError
@@ -487,3 +492,18 @@ def test_an_unchecked_certificate_is_never_certified_and_says_why() -> None:
     assert unchecked.failures == (
         "certificate not computed (certify_result=False): constraints (3)-(6) unchecked",
     )
+
+
+def test_closed_form_singular_values_and_eigenvalues_agree_with_lapack() -> None:
+    """The certificate's 2 × 2 closed forms, against LAPACK, on random, tiny and near-singular matrices."""
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(2000, 2, 2))
+    X[:20] *= 1e-8
+    X[20:40, 1] = X[20:40, 0] * (1.0 + 1e-12)  # rank one to rounding
+    X[40] = 0.0
+    expected = np.linalg.svd(X, compute_uv=False)
+    assert np.allclose(_singular_values(X), expected, rtol=0.0, atol=1e-14 * np.abs(X).max())
+    S = X @ np.swapaxes(X, 1, 2) - 0.3 * np.eye(2)
+    assert np.allclose(_smallest_eigenvalues(S), np.linalg.eigvalsh(S)[:, 0], rtol=0.0, atol=1e-14)
+    Y = rng.normal(size=(50, 3, 3))  # other sizes go to LAPACK
+    assert np.array_equal(_singular_values(Y), np.linalg.svd(Y, compute_uv=False))

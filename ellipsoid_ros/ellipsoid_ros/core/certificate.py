@@ -130,6 +130,31 @@ class _Path:
         return q, X
 
 
+def _singular_values(X: FloatArray) -> FloatArray:
+    """Singular values of a stack of square matrices, descending (``(K, n)``); closed form for 2 × 2.
+
+    In 2-D, ``σ₁² = (T + sqrt(T² − 4D²)) / 2`` with ``T = ‖X‖_F²``, ``D = det X``, and
+    ``σ₂ = |D| / σ₁`` (no cancellation), to a few rounding errors like LAPACK's.
+    """
+    if X.shape[-1] != 2:
+        return np.asarray(np.linalg.svd(X, compute_uv=False), dtype=np.float64)
+    T = np.einsum("kij,kij->k", X, X)
+    D = X[:, 0, 0] * X[:, 1, 1] - X[:, 0, 1] * X[:, 1, 0]
+    big = np.sqrt(0.5 * (T + np.sqrt(np.maximum(T * T - 4.0 * D * D, 0.0))))
+    small = np.abs(D) / np.where(big > 0.0, big, 1.0)
+    return np.stack([big, small], axis=1)
+
+
+def _smallest_eigenvalues(S: FloatArray) -> FloatArray:
+    """Smallest eigenvalue of each symmetric matrix of a stack (``(K,)``); closed form for 2 × 2."""
+    if S.shape[-1] != 2:
+        return np.asarray(np.linalg.eigvalsh(S)[:, 0], dtype=np.float64)
+    half_trace = 0.5 * (S[:, 0, 0] + S[:, 1, 1])
+    off = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+    result: FloatArray = half_trace - np.hypot(0.5 * (S[:, 0, 0] - S[:, 1, 1]), off)
+    return result
+
+
 def _evaluate(
     scenario: Scenario,
     path: _Path,
@@ -148,7 +173,7 @@ def _evaluate(
     X_dot = np.einsum("ij,kjl->kil", A, X) + np.einsum("ij,kjl->kil", B, path.U[k])
     q_rate = np.where(moving, np.linalg.norm(q_dot, axis=1), 0.0)
     X_rate = np.where(moving, np.linalg.norm(X_dot, axis=(1, 2)), 0.0)
-    singular: FloatArray = np.linalg.svd(X, compute_uv=False).astype(np.float64)
+    singular = _singular_values(X)
     Q = np.einsum("kij,klj->kil", X, X)
     Q = 0.5 * (Q + np.swapaxes(Q, 1, 2))
     n = q.shape[1]
@@ -220,8 +245,8 @@ def _bound_pieces(scenario: Scenario, path: _Path, points: _Points, a: np.ndarra
     if scenario.constraints.r_min > 0.0:
         delta = points.X[b] - points.X[a]
         cross = np.einsum("kji,kjl->kil", delta, delta)
-        from_a = np.minimum(points.sigma_min[a] ** 2, np.linalg.eigvalsh(points.gram[b] - cross)[:, 0])
-        from_b = np.minimum(points.sigma_min[b] ** 2, np.linalg.eigvalsh(points.gram[a] - cross)[:, 0])
+        from_a = np.minimum(points.sigma_min[a] ** 2, _smallest_eigenvalues(points.gram[b] - cross))
+        from_b = np.minimum(points.sigma_min[b] ** 2, _smallest_eigenvalues(points.gram[a] - cross))
         size_min = np.sqrt(np.maximum(np.maximum(from_a, from_b), 0.0)) - eps_X
     else:  # not checked: (5) is absent
         size_min = np.minimum(points.sigma_min[a], points.sigma_min[b])

@@ -818,11 +818,90 @@ def signed_distances(
     return SignedDistanceBatch(values=f, directions=l, supports=s1, other_supports=s2)
 
 
+def ascend_circle(
+    l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray, scale: FloatArray, max_iter: int, tol: float
+) -> tuple[FloatArray, FloatArray]:
+    """Newton ascent of ``f(l) = ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l)`` in 2-D, on the angle of ``l``.
+
+    For every row, from ``l (K, 2)`` (unit), until ``|f'(θ)| ≤ tol · scale`` (the norm of the
+    projected gradient), steps capped at 0.5 rad, backtracking to no decrease (to rounding).
+    Returns ``f`` and the final unit ``l``. The support terms are in closed form,
+    ``lᵀQl = a + b cos 2θ + c sin 2θ`` (``a = (Q₁₁ + Q₂₂)/2``, ``b = (Q₁₁ − Q₂₂)/2``,
+    ``c = Q₁₂``), so an iteration is a few operations on flat arrays. Where ``f'' ≥ 0`` (only
+    when the ellipsoids overlap) the step is a gradient step. The general iterations
+    (:func:`_ascend_batch`, :func:`.constraints.signed_distance_batch`) run it in 2-D.
+    """
+    coef = [
+        (0.5 * (M[:, 0, 0] + M[:, 1, 1]), 0.5 * (M[:, 0, 0] - M[:, 1, 1]), 0.5 * (M[:, 0, 1] + M[:, 1, 0]))
+        for M in (Q, Qb)
+    ]
+
+    def terms(theta: FloatArray, idx: np.ndarray | slice) -> tuple[FloatArray, FloatArray, FloatArray]:
+        cos, sin = np.cos(theta), np.sin(theta)
+        c2, s2 = cos * cos - sin * sin, 2.0 * sin * cos
+        dx, dy = d[idx, 0], d[idx, 1]
+        f = dx * cos + dy * sin
+        f1 = dy * cos - dx * sin
+        f2 = -f
+        for a, b, c in coef:
+            a, b, c = a[idx], b[idx], c[idx]
+            quad = np.maximum(a + b * c2 + c * s2, 1e-300)
+            root = np.sqrt(quad)
+            dq = 2.0 * (c * c2 - b * s2)
+            f -= root
+            f1 -= 0.5 * dq / root
+            f2 -= 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / (quad * root)
+        return f, f1, f2
+
+    theta = np.arctan2(l[:, 1], l[:, 0])
+    f_all, f1_all, f2_all = terms(theta, slice(None))
+    active = np.arange(theta.size)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        f1 = f1_all[active]
+        keep = np.abs(f1) > tol * scale[active]
+        active, f1 = active[keep], f1[keep]
+        if active.size == 0:
+            break
+        f, f2, th = f_all[active], f2_all[active], theta[active]
+        curvature = np.minimum(f2, -1e-8 * scale[active])
+        step = np.clip(-f1 / curvature, -0.5, 0.5)
+        t = np.ones(active.size)
+        accepted = np.zeros(active.size, dtype=bool)
+        for _ in range(40):
+            trial = th + t * step
+            ft, f1t, f2t = terms(trial, active)
+            good = ~accepted & (ft >= f - 1e-15 * scale[active])
+            if np.any(good):
+                moved = active[good]
+                theta[moved], f_all[moved], f1_all[moved], f2_all[moved] = (
+                    trial[good],
+                    ft[good],
+                    f1t[good],
+                    f2t[good],
+                )
+            accepted |= good
+            if accepted.all():
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        active = active[accepted]
+    return f_all, np.stack([np.cos(theta), np.sin(theta)], axis=1)
+
+
 def _ascend_batch(
     d: FloatArray, Q1: FloatArray, Q2: FloatArray, l: FloatArray, scale: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`_ascend_nd` on every row at once (rows that converge or stall drop out)."""
+    """:func:`_ascend_nd` on every row at once (rows that converge or stall drop out).
+
+    In 2-D the same ascent runs on the angle (:func:`ascend_circle`), with the same stopping test.
+    """
     K, n = d.shape
+    if n == 2:
+        f, l = ascend_circle(l, d, Q1, Q2, scale, _MAX_ITERATIONS, SD_GRADIENT_RTOL)
+        s1 = np.sqrt(np.maximum(_quadratic_forms(l, Q1), _TINY))
+        s2 = np.sqrt(np.maximum(_quadratic_forms(l, Q2), _TINY))
+        return l, f, s1, s2
     l = l.copy()
     tol = SD_GRADIENT_RTOL * scale
     slack = _ROUNDING * scale
