@@ -280,3 +280,25 @@ def test_far_points_are_judged_by_a_lower_bound_of_the_signed_distance() -> None
     far = v.obstacle[:, 0] < -ilqr._FAR
     assert far.any() and (~far).any()  # both kinds of points are in this path
     assert np.all(c_exact[far] < -ilqr._FAR)
+
+
+def test_closed_form_symmetric_eigen_agrees_with_lapack() -> None:
+    """The solver's 2 × 2 eigen decomposition: eigenvalues ascending as ``eigh``'s, orthonormal
+    eigenvectors with the same projectors, on random, tiny, rank-one and multiple-eigenvalue cases."""
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(3000, 2, 2))
+    X[:10] *= 1e-6
+    X[10:20, 1] = X[10:20, 0]  # rank one
+    Q = X @ np.swapaxes(X, 1, 2)
+    Q[20:30] = 3.0 * np.eye(2)  # a double eigenvalue: any orthonormal pair
+    lam, V = ilqr._symmetric_eigen(Q)
+    lam_ref, V_ref = np.linalg.eigh(Q)
+    assert np.allclose(lam, lam_ref, rtol=0.0, atol=1e-15 * np.abs(Q).max())
+    assert np.allclose(Q @ V, V * lam[:, None, :], rtol=0.0, atol=1e-14 * np.abs(Q).max())
+    assert np.allclose(np.swapaxes(V, 1, 2) @ V, np.eye(2), atol=1e-15)
+    projector = V[30:, :, 0, None] * V[30:, None, :, 0]
+    expected = V_ref[30:, :, 0, None] * V_ref[30:, None, :, 0]
+    assert np.allclose(projector, expected, atol=1e-12)
+    Y = rng.normal(size=(20, 3, 3))  # other sizes go to LAPACK
+    lam3, _ = ilqr._symmetric_eigen(Y @ np.swapaxes(Y, 1, 2))
+    assert np.allclose(lam3, np.linalg.eigvalsh(Y @ np.swapaxes(Y, 1, 2)))

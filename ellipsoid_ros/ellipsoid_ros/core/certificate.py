@@ -174,7 +174,7 @@ def _evaluate(
     q_rate = np.where(moving, np.linalg.norm(q_dot, axis=1), 0.0)
     X_rate = np.where(moving, np.linalg.norm(X_dot, axis=(1, 2)), 0.0)
     singular = _singular_values(X)
-    Q = np.einsum("kij,klj->kil", X, X)
+    Q = X @ np.swapaxes(X, 1, 2)
     Q = 0.5 * (Q + np.swapaxes(Q, 1, 2))
     n = q.shape[1]
     sd = np.empty((len(scenario.obstacles), t.size))

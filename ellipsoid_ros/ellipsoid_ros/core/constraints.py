@@ -133,13 +133,25 @@ def signed_distance_batch(
         n0 = np.linalg.norm(l0, axis=1)
         ok = n0 > 0.5
         cands = np.stack([along, np.where(ok[:, None], l0 / np.where(ok, n0, 1.0)[:, None], along)])
+        values = _support_terms(cands, d, Q, Qb)[0]
+        l = cands[np.argmax(values, axis=0), np.arange(K)]
     else:
         _, vecs = np.linalg.eigh(Q + Qb)
         axes = np.moveaxis(vecs, 2, 0)  # (n, K, n)
-        sample = np.broadcast_to(_sample_directions(n)[:, None, :], (_sample_directions(n).shape[0], K, n))
-        cands = np.concatenate([along[None], axes, -axes, sample])
-    values = _support_terms(cands, d, Q, Qb)[0]
-    l = cands[np.argmax(values, axis=0), np.arange(K)]
+        cands = np.concatenate([along[None], axes, -axes])
+        values = _support_terms(cands, d, Q, Qb)[0]
+        l = cands[np.argmax(values, axis=0), np.arange(K)]
+        best = np.max(values, axis=0)
+        # The fixed cover of the sphere, the same for every row: its quadratic forms are one
+        # product of the flattened matrices with the directions' outer products.
+        sample = _sample_directions(n)
+        outer = (sample[:, :, None] * sample[:, None, :]).reshape(-1, n * n).T  # (n², S)
+        forms_Q = np.maximum(Q.reshape(K, n * n) @ outer, 1e-300)
+        forms_Qb = np.maximum(Qb.reshape(K, n * n) @ outer, 1e-300)
+        sampled = d @ sample.T - np.sqrt(forms_Q) - np.sqrt(forms_Qb)  # (K, S)
+        pick = np.argmax(sampled, axis=1)
+        better = sampled[np.arange(K), pick] > best
+        l = np.where(better[:, None], sample[pick], l)
 
     if n == 2:
         return ascend_circle(l, d, Q, Qb, scale, max_iter, tol)
@@ -224,9 +236,9 @@ def obstacle_constraint(
     l : ndarray, shape (K, n)
         The maximising directions ``l*``.
     """
-    Q = np.einsum("kij,klj->kil", X, X)
+    Q = X @ np.swapaxes(X, 1, 2)
     sd, l = signed_distance_batch(q - q_b, Q, Q_b, l0)
-    root = np.sqrt(np.einsum("ki,kij,kj->k", l, Q, l))
+    root = np.sqrt(np.einsum("ki,ki->k", l, np.einsum("kij,kj->ki", Q, l)))
     lX = np.einsum("ki,kij->kj", l, X)
     grad_X = np.einsum("ki,kj->kij", l, lX) / root[:, None, None]
     return delta - sd, -l, grad_X, l
@@ -256,7 +268,7 @@ def eigen_constraints(X: FloatArray, radius: float, upper: bool) -> tuple[FloatA
     V : ndarray, shape (K, n, n)
         Eigenvectors as columns.
     """
-    Q = np.einsum("kij,klj->kil", X, X)
+    Q = X @ np.swapaxes(X, 1, 2)
     lam, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
     sign = 1.0 if upper else -1.0
     c = sign * (lam - radius**2) / (2.0 * radius)

@@ -850,7 +850,8 @@ def ascend_circle(
             dq = 2.0 * (c * c2 - b * s2)
             f -= root
             f1 -= 0.5 * dq / root
-            f2 -= 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / (quad * root)
+            # (floored: a degenerate Q along l gives quad = 1e-300, whose cube would underflow to 0)
+            f2 -= 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / np.maximum(quad * root, 1e-300)
         return f, f1, f2
 
     theta = np.arctan2(l[:, 1], l[:, 0])

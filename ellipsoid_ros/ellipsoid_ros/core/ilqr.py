@@ -158,13 +158,13 @@ class ConstrainedOptions:
         (weighted by the multipliers). Otherwise the active set has changed. If nothing is
         violated by more than this (an obstacle that held the plan moved away from it), the
         previous point is a KKT point of a nearby problem and the solve starts with the Newton
-        steps from the old multipliers (``"kept, Newton first"``; measured on the bench's
-        moved obstacles: 2.2× to 3.0× faster than from the controls alone in 2-D). With a
-        violation (an obstacle added, or moved into the path) there is a new contact whose side
-        may have to be chosen as in a cold start: the old multipliers and their stiff penalties
-        would only slow the solve down, and it starts from the controls alone (``"dropped"``;
-        tried with the Newton steps first, obstacles moved into the path took 2–3× a cold
-        solve in 3-D). ``details["warm_multipliers"]`` says which.
+        steps from the old multipliers (``"kept, Newton first"``; the bench's moved obstacles,
+        table "Warm starts against a cold solve" of ``bench/RESULTS.md``). With a violation
+        (an obstacle added, or moved into the path) there is a new contact whose side may have
+        to be chosen as in a cold start: the old multipliers and their stiff penalties would
+        only slow the solve down, and it starts from the controls alone (``"dropped"``; tried
+        with the Newton steps first, obstacles moved into the path in 3-D took longer than a
+        cold solve). ``details["warm_multipliers"]`` says which.
     warm_penalty_max : float
         Cap on the penalties taken over from a warm start. Large penalties keep a shifted
         problem at its (Bellman) optimum; a lower cap lets the inner solve wander off it,
@@ -487,8 +487,10 @@ class _Values:
 def _check_states(P: _Problem, z: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
     q, X = from_vector(z, P.n)
     u, U = from_vector(w, P.m, P.n)
-    qc = np.einsum("jab,kb->kja", P.A_s, q[:-1]) + np.einsum("jab,kb->kja", P.B_s, u)
-    Xc = np.einsum("jab,kbc->kjac", P.A_s, X[:-1]) + np.einsum("jab,kbc->kjac", P.B_s, U)
+    # (tensordot is a BLAS product; these einsums' own loops are 5–10× slower here)
+    qc = np.tensordot(q[:-1], P.A_s, axes=([1], [2])) + np.tensordot(u, P.B_s, axes=([1], [2]))
+    Xc = np.tensordot(P.A_s, X[:-1], axes=([2], [1])) + np.tensordot(P.B_s, U, axes=([2], [1]))
+    Xc = Xc.transpose(2, 0, 1, 3)  # (j, a, k, c) → (k, j, a, c)
     parts_q = [qc.reshape(-1, P.n), q[-1:]]
     parts_X = [Xc.reshape(-1, P.n, P.n), X[-1:]]
     if P.E:
@@ -513,6 +515,46 @@ def _objective(P: _Problem, z: FloatArray, w: FloatArray) -> float:
     return J + P.lam_q * float(eq @ eq) + P.lam_X * float(np.sum(eX * eX))
 
 
+def _symmetric_eigen(Q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``np.linalg.eigh`` of the symmetric parts of a stack ``Q (K, n, n)``; closed form for 2 × 2.
+
+    In 2-D, ``λ = m ± r`` with ``m`` the mean of the diagonal, ``r = hypot((a − c)/2, b)``, and
+    the eigenvectors at the angle ``θ = atan2(2b, a − c)/2`` (ascending, as ``eigh``; the signs
+    of eigenvectors are arbitrary either way), to a few rounding errors of ``‖Q‖`` like LAPACK's.
+    """
+    if Q.shape[-1] != 2:
+        lam, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
+        return np.asarray(lam, dtype=np.float64), np.asarray(V, dtype=np.float64)
+    a, c = Q[:, 0, 0], Q[:, 1, 1]
+    b = 0.5 * (Q[:, 0, 1] + Q[:, 1, 0])
+    half = 0.5 * (a - c)
+    mean = 0.5 * (a + c)
+    radius = np.hypot(half, b)
+    theta = 0.5 * np.arctan2(b, half)
+    cos, sin = np.cos(theta), np.sin(theta)
+    lam = np.stack([mean - radius, mean + radius], axis=1)
+    V = np.empty(Q.shape)
+    V[:, 0, 0], V[:, 1, 0] = -sin, cos  # smallest
+    V[:, 0, 1], V[:, 1, 1] = cos, sin  # largest
+    return lam, V
+
+
+def _forms(l: FloatArray, Q: FloatArray) -> FloatArray:
+    """``l_kbᵀ Q_k l_kb`` for directions ``l (K, B, n)`` and matrices ``Q (K, n, n)``: ``(K, B)``.
+
+    (As a batched product: the three-operand einsum is up to 3× slower with several obstacles.)
+    """
+    forms: FloatArray = np.einsum("kbi,kbi->kb", l @ np.swapaxes(Q, 1, 2), l)
+    return forms
+
+
+def _obstacle_forms(l: FloatArray, Q_b: FloatArray) -> FloatArray:
+    """``l_kbᵀ Q_b l_kb`` for directions ``l (K, B, n)`` and one matrix per obstacle ``Q_b (B, n, n)``."""
+    lb = np.swapaxes(l, 0, 1)  # (B, K, n)
+    forms: FloatArray = np.einsum("bki,bki->kb", lb @ np.swapaxes(Q_b, 1, 2), lb)
+    return forms
+
+
 #: Points whose ball-bound clearance exceeds the bound by this much skip the exact signed distance.
 _FAR = 0.25
 
@@ -524,8 +566,8 @@ def _values(
     qc, Xc = _check_states(P, z, w)
     C, n, nb = P.points, P.n, P.nb
     eye = np.eye(n)
-    Qc = np.einsum("kij,klj->kil", Xc, Xc)
-    lam_Q, V = np.linalg.eigh(0.5 * (Qc + np.swapaxes(Qc, 1, 2)))
+    Qc = Xc @ np.swapaxes(Xc, 1, 2)
+    lam_Q, V = _symmetric_eigen(Qc)
     if nb:
         # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
         # margin and carry no multiplier. The bound is the support function's value at the
@@ -536,8 +578,8 @@ def _values(
         l = diff / np.maximum(dist, 1e-300)[:, :, None]
         bound = (
             dist
-            - np.sqrt(np.maximum(np.einsum("kbi,kij,kbj->kb", l, Qc, l), 0.0))
-            - np.sqrt(np.maximum(np.einsum("kbi,bij,kbj->kb", l, P.Q_b, l), 0.0))
+            - np.sqrt(np.maximum(_forms(l, Qc), 0.0))
+            - np.sqrt(np.maximum(_obstacle_forms(l, P.Q_b), 0.0))
         )
         c_obs = P.delta + P.margin - bound
         far = c_obs < -_FAR
@@ -683,8 +725,8 @@ def _clearance_gradients(l: FloatArray, Xc: FloatArray) -> FloatArray:
 
     ``∂sd/∂q = l`` and ``∂sd/∂X = −l lᵀX / sqrt(lᵀ X Xᵀ l)`` (envelope theorem, MATH §3).
     """
-    Q = np.einsum("kij,klj->kil", Xc, Xc)
-    root = np.sqrt(np.einsum("kbi,kij,kbj->kb", l, Q, l))
+    Q = Xc @ np.swapaxes(Xc, 1, 2)
+    root = np.sqrt(_forms(l, Q))
     lX = np.einsum("kbi,kij->kbj", l, Xc)
     g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
     return to_vector(-l, g_X)
@@ -1989,7 +2031,7 @@ def _state_constraint_values(
         )
         out[:, :nb] = c.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
-        lam = np.linalg.eigvalsh(np.einsum("kij,klj->kil", X, X))
+        lam = np.linalg.eigvalsh(X @ np.swapaxes(X, 1, 2))
         if "size_max" in P.kinds:
             out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
         if "size_min" in P.kinds:
