@@ -406,9 +406,12 @@ def _warm_against_cold(data: Any) -> list[str]:
         "### Warm starts against a cold solve of the same problem (project)",
         "",
         "The perturbed problem of each warm row above, solved by the project warm (from its previous "
-        "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers only "
-        "while the constraints they hold are still the active ones, otherwise it starts from the previous "
-        "controls alone (`core.ilqr.ConstrainedOptions.warm_multiplier_violation`); the last column is "
+        "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers "
+        "while the constraints they hold are still the active ones (`kept`); keeps them and starts "
+        "with the Newton steps when nothing is violated but some of them sit on constraints gone "
+        "inactive (`kept, Newton first`: an obstacle moved away); otherwise (a new contact) it starts "
+        "from the previous controls alone (`dropped`; `core.ilqr.ConstrainedOptions."
+        "warm_multiplier_violation`). The last column is "
         'the warm solve\'s `details["warm_multipliers"]`.',
         "",
         "| case | perturbation | warm ms / it | cold ms / it | cold / warm time | warm cost vs cold | "

@@ -65,6 +65,7 @@ __all__ = [
     "Ellipsoid",
     "SignedDistance",
     "SignedDistanceBatch",
+    "ascend_circle",
     "ball_radii",
     "configuration_from_axes",
     "configuration_from_shape",
@@ -753,7 +754,8 @@ def signed_distances(
     Returns
     -------
     SignedDistanceBatch
-        Same algorithm and precision as :func:`signed_distance` except that, in the
+        Same precision as :func:`signed_distance` (in 2-D the ascent runs on the angle,
+        :func:`ascend_circle`, to the same stopping test) except that, in the
         overlapping case, only the best :data:`_MULTI_STARTS_BATCH` discrete local
         maxima of the grid (and ``d/‖d‖``) are refined per row. Every value is
         ``f(l)`` for a unit ``l``, so it never exceeds the true signed distance.
@@ -895,7 +897,8 @@ def _ascend_batch(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """:func:`_ascend_nd` on every row at once (rows that converge or stall drop out).
 
-    In 2-D the same ascent runs on the angle (:func:`ascend_circle`), with the same stopping test.
+    In 2-D the ascent runs on the angle instead (:func:`ascend_circle`), to the same stopping
+    test (its line search asks for no decrease rather than Armijo's).
     """
     K, n = d.shape
     if n == 2:
