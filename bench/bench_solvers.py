@@ -278,8 +278,12 @@ def _ipopt_runs(
     repeats: int,
     problems: dict[str, Any] | None = None,
     refine: bool = True,
+    between: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
-    """IPOPT from ``guess`` with each barrier strategy; the best successful one is ``best``."""
+    """IPOPT from ``guess`` with each barrier strategy; the best successful one is ``best``.
+
+    ``between`` runs after every IPOPT solve (the project's solves, interleaved with IPOPT's).
+    """
     out: dict[str, Any] = {"strategies": {}}
     problems = problems if problems is not None else {}
     for strategy in IPOPT_STRATEGIES:
@@ -301,13 +305,9 @@ def _ipopt_runs(
             return ipb.build_constrained(scenario, extra_points=extra, options=options)
 
         start = (guess.q, guess.X, guess.u, guess.U)
-        runs = [
-            ipb.solve_refined(
-                build, problem, start, rounds=REFINE_ROUNDS if refine else 0, max_first_solve_s=REFINE_MAX_S
-            )
-        ]
-        if runs[0][0].ipopt_time_s < SLOW_SOLVE_S:
-            runs += [
+        runs = []
+        for _ in range(repeats):
+            runs.append(
                 ipb.solve_refined(
                     build,
                     problem,
@@ -315,8 +315,11 @@ def _ipopt_runs(
                     rounds=REFINE_ROUNDS if refine else 0,
                     max_first_solve_s=REFINE_MAX_S,
                 )
-                for _ in range(repeats - 1)
-            ]
+            )
+            if between is not None:
+                between()
+            if runs[0][0].ipopt_time_s >= SLOW_SOLVE_S:
+                break
         r, info = runs[-1]
         judged = _judge(scenario, _trajectory(scenario, r.q, r.X, r.u, r.U))
         out["strategies"][strategy] = {
@@ -339,17 +342,53 @@ def _ipopt_runs(
     return out
 
 
+class _ProjectSampler:
+    """The project's solve of one problem, timed in slices between IPOPT's solves.
+
+    IPOPT's solves of one problem take 0.4–60 s, the project's 15–500 ms: timed one after the
+    other, a slow stretch of this shared machine would hit one side only. Each call solves for
+    about ``slice_s`` (at least once); :func:`_project_run` takes the samples and tops them up.
+    """
+
+    def __init__(self, solve_constrained: Any, scenario: Any, warm_start: Any, slice_s: float) -> None:
+        self.solve_constrained = solve_constrained
+        self.scenario = scenario
+        self.warm_start = warm_start
+        self.slice_s = slice_s
+        self.times: list[float] = []
+        self.result: Any = None
+
+    def __call__(self) -> None:
+        began = time.perf_counter()
+        while len(self.times) < PROJECT_MAX_RUNS:
+            started = time.perf_counter()
+            self.result = self.solve_constrained(self.scenario, warm_start=self.warm_start)
+            self.times.append(time.perf_counter() - started)
+            if self.times[-1] > SLOW_SOLVE_S or time.perf_counter() - began >= self.slice_s:
+                break
+
+
+def _sampler(solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None) -> _ProjectSampler:
+    """A :class:`_ProjectSampler` whose slices add up to ``PROJECT_MIN_TOTAL_S`` over IPOPT's solves."""
+    solves = len(IPOPT_STRATEGIES) * max(1, repeats)
+    return _ProjectSampler(solve_constrained, scenario, warm_start, PROJECT_MIN_TOTAL_S / solves)
+
+
 def _project_run(
-    solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None
+    solve_constrained: Any,
+    scenario: Any,
+    repeats: int,
+    warm_start: Any = None,
+    sampled: _ProjectSampler | None = None,
 ) -> tuple[dict[str, Any], Any]:
-    times: list[float] = []
-    result = None
+    times: list[float] = list(sampled.times) if sampled is not None else []
+    result = sampled.result if sampled is not None else None
     while len(times) < repeats or (sum(times) < PROJECT_MIN_TOTAL_S and len(times) < PROJECT_MAX_RUNS):
+        if times and times[-1] > SLOW_SOLVE_S:
+            break
         started = time.perf_counter()
         result = solve_constrained(scenario, warm_start=warm_start)
         times.append(time.perf_counter() - started)
-        if times[-1] > SLOW_SOLVE_S:
-            break
     assert result is not None
     judged = _judge(scenario, result.trajectory)
     return {
@@ -382,12 +421,13 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     case: dict[str, Any] = {"name": name, "scenario": bsc.describe(scenario), "initial_guess": guess_source}
     case["initial_guess_vs_project"] = _same_cold_start(scenario, guess)
     problems: dict[str, Any] = {}
-    case["cold"] = {"ipopt": _ipopt_runs(scenario, guess, repeats, problems)}
+    cold = None if solve_constrained is None else _sampler(solve_constrained, scenario, repeats)
+    case["cold"] = {"ipopt": _ipopt_runs(scenario, guess, repeats, problems, between=cold)}
     previous = None
     if solve_constrained is None:
         case["cold"]["project"] = {"error": "core.ilqr.solve_constrained not available"}
     else:
-        project, previous = _project_run(solve_constrained, scenario, repeats)
+        project, previous = _project_run(solve_constrained, scenario, repeats, sampled=cold)
         case["cold"]["project"] = project
         case["cold"]["compare"] = _compare(project, case["cold"]["ipopt"])
     if not perturb:
@@ -415,9 +455,14 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
         perturbations.append((f"replan {SHIFT_STEPS} steps in (time shift)", shifted, None, tail))
     for label, perturbed, reuse, start in perturbations:
         entry: dict[str, Any] = {"perturbation": label, "initial_guess": warm_source}
-        entry["ipopt"] = _ipopt_runs(perturbed, start, repeats, dict(reuse) if reuse else None)
+        warm = None
         if solve_constrained is not None:
-            project, _ = _project_run(solve_constrained, perturbed, repeats, warm_start=previous)
+            warm = _sampler(solve_constrained, perturbed, repeats, previous)
+        entry["ipopt"] = _ipopt_runs(perturbed, start, repeats, dict(reuse) if reuse else None, between=warm)
+        if solve_constrained is not None:
+            project, _ = _project_run(
+                solve_constrained, perturbed, repeats, warm_start=previous, sampled=warm
+            )
             entry["project"] = project
             entry["compare"] = _compare(project, entry["ipopt"])
             # The same perturbed problem solved cold, for the warm start's own gain.

@@ -340,8 +340,8 @@ def _constrained_section(data: Any) -> list[str]:
         "### Constrained method vs IPOPT (exact clearance), cold and warm",
         "",
         f"Median of {data['repeats']} runs each (a solve over 5 s runs once); the project's solves "
-        "repeat until they have taken 1 s in all (at most 30 runs; `runs` in the results file), since "
-        "a median of three 30 ms solves can sit inside one slow stretch of this shared machine. "
+        "run in slices between IPOPT's solves, about 1 s in all (at least 3, at most 30 solves; `runs` "
+        "in the results file), so that a slow stretch of this shared machine hits both sides. "
         "Project = `core.ilqr.solve_constrained` (wall time of the "
         "call); IPOPT = its own `t_wall_total`, the faster of its `monotone` (default) and `adaptive` "
         "barrier strategies among those that succeeded (both listed), with check-point refinement like the "
