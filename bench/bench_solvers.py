@@ -71,9 +71,9 @@ REFINE_MAX_S = 30.0
 #: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
 SLOW_SOLVE_S = 5.0
 
-#: The project's solves repeat for at least this long in all (and ``repeats`` times), at most
-#: ``PROJECT_MAX_RUNS`` times: a median of three 30 ms solves sits inside one slow stretch of a
-#: shared machine, IPOPT's solves of 0.4–40 s each average over it.
+#: The project's solves of one problem take at least this long in all (and run ``repeats`` times
+#: at least, ``PROJECT_MAX_RUNS`` at most), in slices between IPOPT's solves (:class:`_ProjectSampler`):
+#: a median of three 30 ms solves would sit inside one slow stretch of a shared machine.
 PROJECT_MIN_TOTAL_S = 1.0
 PROJECT_MAX_RUNS = 30
 
