@@ -1743,18 +1743,18 @@ def _solve(
     z = _simulate(P, w)
     values = _values(P, z, w, None, mult.obstacle > 0)
     newton_first = False
-    if warm_multipliers == "kept" and _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
-        pass
-    elif warm_multipliers == "kept" and _contacts_released(P, values, opts):
-        warm_multipliers = "kept, Newton first"  # see ConstrainedOptions.warm_multiplier_violation
-        newton_first = True
-    elif warm_multipliers == "kept":
-        warm_multipliers = "dropped"  # the active set has changed; see ConstrainedOptions
-        mult = _Multipliers.zeros(P, opts.penalty_initial)
-        # An obstacle moved or added onto the previous path is a left/right tie as in a cold start.
-        w = _break_symmetry(P, w)
-        z = _simulate(P, w)
-        values = _values(P, z, w, None, None)
+    if warm_multipliers == "kept" and not _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
+        # The active set has changed; see ConstrainedOptions.warm_multiplier_violation.
+        if _contacts_released(P, values, opts):
+            warm_multipliers = "kept, Newton first"
+            newton_first = True
+        else:
+            warm_multipliers = "dropped"
+            mult = _Multipliers.zeros(P, opts.penalty_initial)
+            # An obstacle moved or added onto the previous path is a left/right tie as in a cold start.
+            w = _break_symmetry(P, w)
+            z = _simulate(P, w)
+            values = _values(P, z, w, None, None)
     limit = opts.max_iterations
     if warm_multipliers in _KEPT and kept_multiplier_budget is not None:
         limit = min(limit, kept_multiplier_budget)
