@@ -358,12 +358,15 @@ class _ProjectSampler:
         self.times: list[float] = []
         self.result: Any = None
 
+    def solve_once(self) -> None:
+        started = time.perf_counter()
+        self.result = self.solve_constrained(self.scenario, warm_start=self.warm_start)
+        self.times.append(time.perf_counter() - started)
+
     def __call__(self) -> None:
         began = time.perf_counter()
         while len(self.times) < PROJECT_MAX_RUNS:
-            started = time.perf_counter()
-            self.result = self.solve_constrained(self.scenario, warm_start=self.warm_start)
-            self.times.append(time.perf_counter() - started)
+            self.solve_once()
             if self.times[-1] > SLOW_SOLVE_S or time.perf_counter() - began >= self.slice_s:
                 break
 
@@ -381,14 +384,13 @@ def _project_run(
     warm_start: Any = None,
     sampled: _ProjectSampler | None = None,
 ) -> tuple[dict[str, Any], Any]:
-    times: list[float] = list(sampled.times) if sampled is not None else []
-    result = sampled.result if sampled is not None else None
+    sampler = sampled or _ProjectSampler(solve_constrained, scenario, warm_start, slice_s=0.0)
+    times = sampler.times
     while len(times) < repeats or (sum(times) < PROJECT_MIN_TOTAL_S and len(times) < PROJECT_MAX_RUNS):
         if times and times[-1] > SLOW_SOLVE_S:
             break
-        started = time.perf_counter()
-        result = solve_constrained(scenario, warm_start=warm_start)
-        times.append(time.perf_counter() - started)
+        sampler.solve_once()
+    result = sampler.result
     assert result is not None
     judged = _judge(scenario, result.trajectory)
     return {
