@@ -349,6 +349,21 @@ def test_lagging_members_of_a_plan_that_arrives_are_held_on_the_target() -> None
     np.testing.assert_array_equal(command.setpoint_q, [4.0, 4.0])
 
 
+@pytest.mark.parametrize("feedback", [False, True])
+def test_a_plan_solved_after_the_final_time_is_not_flown_and_its_target_not_held(feedback: bool) -> None:
+    m = Manoeuvre(make_scenario(), OPTIONS)
+    request = m.next_request(0.0)
+    assert request is not None
+    measured = (np.array([0.5, 0.0]), np.eye(2) * 0.5) if feedback else None
+    for t in (1.0, 2.2):  # the solve outlasts the 2 s horizon; the ticks go on without a plan
+        assert m.tick(t, measured=measured).phase is Phase.PLANNING
+    m.accept(request, fake_result(request))  # a plan that gets there, had it been flown from t = 0
+    command = m.tick(2.3, measured=measured)
+    assert m.phase is Phase.HOLDING and not m.holding_target and m.reached_target is False
+    expected = [0.5, 0.0] if feedback else [0.0, 0.0]
+    np.testing.assert_array_equal(command.setpoint_q, expected)  # where it is, no jump to (4, 4)
+
+
 def test_a_moving_obstacle_is_planned_where_it_will_be_at_the_request() -> None:
     m = Manoeuvre(make_scenario(), OPTIONS)
     first = m.next_request(0.0)

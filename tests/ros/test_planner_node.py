@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -162,6 +163,56 @@ def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch:
         values = node.diagnostics_values()
         assert "not available" in values["last_failure"] and "ilqr" in values["last_failure"]
         assert values["phase"] == "planning" and values["plan_id"] == -1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_plan_solved_after_its_horizon_is_reported_and_its_target_not_held(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A target on the topic with a 0.3 s horizon and a solve that takes 0.8 s (a slow machine)."""
+    import yaml
+
+    import ellipsoid_ros.ros.planner as planner_module
+
+    real_solve = planner_module.solve
+
+    def slow(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(0.8)
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(planner_module, "solve", slow)
+    data = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    del data["target"]
+    scenario = tmp_path / "no_target.yaml"
+    scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
+    context = rclpy.context.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = PlannerNode(
+        context=context,
+        parameter_overrides=[
+            Parameter("scenario", value=str(scenario)),
+            Parameter("method", value="paper"),
+            Parameter("horizon", value=0.3),
+            Parameter("solver_process", value=False),  # the patched solve lives in this process
+        ],
+    )
+    try:
+        node._on_target(conv.pose_covariance_from_ellipsoid(np.array([2.0, 1.0]), np.eye(2) * 0.2, "map"))
+        deadline = time.monotonic() + 10.0
+        while node.diagnostics_values()["replans"] == 0:
+            assert time.monotonic() < deadline, "no plan accepted"
+            node._on_tick()  # the setpoint timer's tick, without spinning the node
+            time.sleep(0.02)
+        node._on_tick()
+        values = node.diagnostics_values()
+        assert values["phase"] == "holding" and values["reached_target"] is False
+        assert values["holding_target"] is False  # held where it is: no jump to the unflown plan's target
+        np.testing.assert_array_equal(np.array(values["center"].split(), dtype=float), [0.0, 0.0])
+        err = capfd.readouterr().err
+        warning = r"plan 0 took \d+\.\d\d s, longer than the 0\.[23]\d s its horizon had left"
+        assert re.search(warning, err), err
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -429,7 +429,10 @@ def test_a_moving_obstacle_is_replanned_for_at_the_replan_period_not_per_message
         return MarkerArray(markers=[conv.delete_all_marker("map", now), marker])
 
     watch.publish("obstacles", moving_set())
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "replan_period": 0.5})
+    # The paper method: its solves take milliseconds on any machine, so the replan rate is the
+    # period's alone (a constrained solve of these 400 steps can take longer than the period).
+    parameters = {"scenario": str(scenario_path), "replan_period": 0.5, "method": "paper"}
+    start_node("planner", PLANNER_YAML, parameters)
     watch.wait_for(lambda: planner_status(watch).get("phase") == "moving", 30.0, "a first plan")
     watch.publish_periodically("obstacles", moving_set, 0.1)  # 10 sets a second, each one moved
     first = int(planner_status(watch)["replans"])
@@ -450,7 +453,10 @@ def test_a_target_on_the_topic_starts_a_manoeuvre_and_a_new_one_replans_over_the
 ) -> None:
     scenario_path = write_scenario(tmp_path, target=False)
     watch.publish("obstacles", obstacle_array())
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "horizon": 2.0})
+    # The paper method, whose solves fit in the 2 s horizon on any machine (the horizon runs from
+    # the target's arrival; a plan that comes later than that is the next test's case).
+    parameters = {"scenario": str(scenario_path), "horizon": 2.0, "method": "paper"}
+    start_node("planner", PLANNER_YAML, parameters)
     watch.wait_for(lambda: planner_status(watch).get("phase") == "idle", 30.0, "an idle planner")
     first = np.array([2.0, 1.0])
     watch.publish("target", conv.pose_covariance_from_ellipsoid(first, np.eye(2) * 0.2, "map"))

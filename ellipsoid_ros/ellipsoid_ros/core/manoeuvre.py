@@ -217,6 +217,8 @@ class Manoeuvre:
         self._terminal_in_target = False
         self._discretized: dict[float, tuple[FloatArray, FloatArray]] = {}
         self._controls_cell: tuple[int, int] | None = None
+        #: The id of the last plan whose feedback law was applied before ``t_final``.
+        self._flown_plan_id = -1
         if start_with_target and base.target is not None:
             self.set_target(base.target, base.t0)
 
@@ -489,6 +491,8 @@ class Manoeuvre:
     def _apply_policy(self, t: float) -> None:
         assert self.plan is not None
         self._controls_cell = self._cell(t)
+        if self.t_final is None or t < self.t_final:
+            self._flown_plan_id = self.plan.request.id
         u, U = self.plan.result.policy.control(t, self.q, self.X)
         self.u = np.asarray(u, dtype=np.float64).reshape(self.base.m)
         self.U = np.asarray(U, dtype=np.float64).reshape(self.base.m, self.base.n)
@@ -510,7 +514,13 @@ class Manoeuvre:
         self._terminal_in_target = in_target_set(self.q, self.X, self.target)
         # Hold the target when the container is in M, or when the plan in force gets there (with
         # feedback the measured members lag their setpoints; holding the target lets them arrive).
-        plan_arrives = self.plan is not None and bool(self.plan.result.certificate.reached_target)
+        # Only a plan that was flown: one solved after t_final never moved the container, and
+        # holding its target would make the setpoint jump there.
+        plan_arrives = (
+            self.plan is not None
+            and self._flown_plan_id == self.plan.request.id
+            and bool(self.plan.result.certificate.reached_target)
+        )
         if self._terminal_in_target or plan_arrives:
             self._hold = (self.target.center.copy(), self.target.shape.copy())
         else:
