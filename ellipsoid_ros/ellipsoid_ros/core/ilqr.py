@@ -71,7 +71,7 @@ from .certificate import certify, unchecked_certificate
 from .constraints import (
     from_vector,
     norm_constraint,
-    obstacle_constraint,
+    signed_distance_batch,
     signed_distance_hessian,
     support_curvature,
     to_vector,
@@ -180,7 +180,9 @@ class ConstrainedOptions:
         without / with 2.5× (median; paper 20 → 9, 3-D 43 → 18), time 1.1× to 2.7×.
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
-        linearised active set is not yet worth a step.
+        linearised active set is not yet worth a step. The inner iLQR loop hands over to them
+        after a full step that leaves a violation in ``(accept, newton_violation]``, before it
+        has converged (:func:`_newton_ready`).
     certify_result : bool
         Run :func:`.certificate.certify` on the result.
     """
@@ -587,15 +589,11 @@ def _values(
             far &= ~exact
         ci, bi = np.nonzero(~far)
         if ci.size:
-            c_near, _, _, l_near = obstacle_constraint(
-                qc[ci],
-                Xc[ci],
-                P.q_b[ci, bi],
-                P.Q_b[bi],
-                P.delta + P.margin,
-                None if l0 is None else l0[ci, bi],
+            # (6) as in constraints.obstacle_constraint, with the Q already formed and no gradients.
+            sd_near, l_near = signed_distance_batch(
+                qc[ci] - P.q_b[ci, bi], Qc[ci], P.Q_b[bi], None if l0 is None else l0[ci, bi]
             )
-            c_obs[ci, bi] = c_near
+            c_obs[ci, bi] = P.delta + P.margin - sd_near
             l[ci, bi] = l_near
     else:
         c_obs, l = np.zeros((C, 0)), np.zeros((C, 0, n))
@@ -795,6 +793,7 @@ def _derivatives(
     valid = np.ones(C)
     valid[0] = 0.0  # the initial state is fixed
     curvature = np.zeros((C, n * n, n * n))  # convex curvature of the constraint terms in vec X
+    curved = False  # whether anything was added to it
     obstacle_hessian: FloatArray | None = None  # (C, nz, nz), the exact curvature of the clearance terms
     if "obstacle" in P.kinds:
         rho = mult.rho["obstacle"]
@@ -802,7 +801,10 @@ def _derivatives(
         dual = dual * valid[:, None]
         active = active & (valid[:, None] > 0)
         l = v.obstacle_l
-        g = _clearance_gradients(l, Xc)  # (C, nb, nz)
+        g = np.zeros((C, nb, nz))  # (C, nb, nz); only where it carries a dual or a penalty
+        ci, bi = np.nonzero((dual != 0.0) | active)
+        if ci.size:
+            g[ci, bi] = _clearance_gradients(l[ci, bi][:, None, :], Xc[ci])[:, 0]
         if np.any(dual > 0) and (P.exact_obstacle_hessian or exact):
             # The whole Hessian of δ − sd (MATH §3): the support term's convex curvature in X and
             # the obstacle boundary's curvature in q, which Gauss–Newton would miss.
@@ -812,6 +814,7 @@ def _derivatives(
             np.add.at(obstacle_hessian, ci, -dual[ci, bi][:, None, None] * hess_sd)
         elif np.any(dual > 0):
             curvature = curvature + _norm_curvature(l, Xc, np.maximum(dual, 0.0))
+            curved = True
         for b in range(nb):
             grads.append(g[:, b])
             duals.append(dual[:, b])
@@ -836,6 +839,7 @@ def _derivatives(
             M = vec[:, :, None] * vec[:, None, :] * (np.maximum(dual, 0.0) / radius)[:, None, None]
             for a in range(n):
                 curvature[:, a * n : (a + 1) * n, a * n : (a + 1) * n] += M
+            curved = True
         else:
             # The weight λ + ρ c of the curvature, with c capped near the boundary: far outside,
             # a large ρ c would make the model refuse to change the shape at all.
@@ -845,6 +849,7 @@ def _derivatives(
             if points.size:
                 hess = _sigma_min_curvature(Xc[points], exact=exact)
                 np.add.at(curvature, points, lam[points, None, None] * hess)
+                curved = True
     if grads:
         G = np.stack(grads, axis=1)  # (C, nc, nz)
         D = np.stack(duals, axis=1)  # (C, nc)
@@ -852,7 +857,8 @@ def _derivatives(
         g_state = np.einsum("kc,kcz->kz", D, G)  # (C, nz)
         # Gauss–Newton Hessian at the check points, plus the kept curvature in the vec-X block.
         H_state = np.matmul(np.swapaxes(G * W[:, :, None], 1, 2), G)  # (C, nz, nz)
-        H_state[:, n:, n:] += curvature
+        if curved:
+            H_state[:, n:, n:] += curvature
         if obstacle_hessian is not None:
             H_state += obstacle_hessian
         B0 = N * S  # base grid points on the steps; B0 is t1, then the extra points
@@ -1853,6 +1859,9 @@ def _solve(
                 if improvement <= inner_tol * (1.0 + abs(merit)):
                     inner_ok = True
                     break
+                if step >= 1.0 and opts.newton_steps and _newton_ready(P, values, opts, accept):
+                    inner_ok = True  # near enough: the Newton steps finish faster than the inner loop
+                    break
             else:
                 if reg >= 1e-2 * _hessian_scale(der):
                     inner_ok = True  # no further progress possible with these multipliers
@@ -1942,6 +1951,18 @@ def _solve(
     return result
 
 
+def _newton_ready(P: _Problem, values: _Values, opts: ConstrainedOptions, accept: float) -> bool:
+    """Whether the inner loop may hand over to the Newton steps before it has converged.
+
+    After a full step (the quadratic model holds), with some constraint violated by more than
+    ``accept`` (so that the contact is in the steps' active set, and the point is not taken for
+    converged) but by no more than ``newton_violation``: the steps then reach the KKT point in a
+    few passes, where the inner loop would first converge to the minimiser of the augmented
+    Lagrangian for the current multipliers, which is not the solution.
+    """
+    return accept < max(values.violations(P).values(), default=0.0) <= opts.newton_violation
+
+
 def _hessian_scale(der: _Derivatives) -> float:
     return float(np.max(np.abs(der.lww[:, np.arange(der.lww.shape[1]), np.arange(der.lww.shape[1])])))
 
@@ -2021,15 +2042,14 @@ def _state_constraint_values(
     out = np.full((K, nb + 2), -np.inf)
     if nb:
         q_b = np.stack([ob.center_at(t, P.scenario.t0) for ob in P.scenario.obstacles], axis=1)
-        c, _, _, _ = obstacle_constraint(
-            np.repeat(q, nb, axis=0),
-            np.repeat(X, nb, axis=0),
-            q_b.reshape(-1, n),
+        Q = X @ np.swapaxes(X, 1, 2)
+        sd, _ = signed_distance_batch(
+            (q[:, None, :] - q_b).reshape(-1, n),
+            np.repeat(Q, nb, axis=0),
             np.tile(P.Q_b, (K, 1, 1)),
-            P.delta + P.margin,
             None if l0 is None else l0.reshape(-1, n),
         )
-        out[:, :nb] = c.reshape(K, nb)
+        out[:, :nb] = P.delta + P.margin - sd.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
         lam = np.linalg.eigvalsh(X @ np.swapaxes(X, 1, 2))
         if "size_max" in P.kinds:
