@@ -371,6 +371,18 @@ class _ProjectSampler:
                 break
 
 
+def _both(first: _ProjectSampler | None, second: _ProjectSampler | None) -> Callable[[], None] | None:
+    """One ``between`` for :func:`_ipopt_runs` that runs a slice of each sampler (``None``: none)."""
+    if first is None or second is None:
+        return None
+
+    def run() -> None:
+        first()
+        second()
+
+    return run
+
+
 def _sampler(solve_constrained: Any, scenario: Any, repeats: int, warm_start: Any = None) -> _ProjectSampler:
     """A :class:`_ProjectSampler` whose slices add up to ``PROJECT_MIN_TOTAL_S`` over IPOPT's solves."""
     solves = len(IPOPT_STRATEGIES) * max(1, repeats)
@@ -457,18 +469,21 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
         perturbations.append((f"replan {SHIFT_STEPS} steps in (time shift)", shifted, None, tail))
     for label, perturbed, reuse, start in perturbations:
         entry: dict[str, Any] = {"perturbation": label, "initial_guess": warm_source}
-        warm = None
+        warm = cold = None
         if solve_constrained is not None:
             warm = _sampler(solve_constrained, perturbed, repeats, previous)
-        entry["ipopt"] = _ipopt_runs(perturbed, start, repeats, dict(reuse) if reuse else None, between=warm)
+            # The same perturbed problem solved cold, for the warm start's own gain; its slices
+            # run beside the warm start's, so that both see the same stretches of the machine.
+            cold = _sampler(solve_constrained, perturbed, repeats)
+        problems_warm = dict(reuse) if reuse else None
+        entry["ipopt"] = _ipopt_runs(perturbed, start, repeats, problems_warm, between=_both(warm, cold))
         if solve_constrained is not None:
             project, _ = _project_run(
                 solve_constrained, perturbed, repeats, warm_start=previous, sampled=warm
             )
             entry["project"] = project
             entry["compare"] = _compare(project, entry["ipopt"])
-            # The same perturbed problem solved cold, for the warm start's own gain.
-            entry["project_cold"], _ = _project_run(solve_constrained, perturbed, repeats)
+            entry["project_cold"], _ = _project_run(solve_constrained, perturbed, repeats, sampled=cold)
         case["warm"].append(entry)
     return case
 

@@ -406,7 +406,8 @@ def _warm_against_cold(data: Any) -> list[str]:
         "### Warm starts against a cold solve of the same problem (project)",
         "",
         "The perturbed problem of each warm row above, solved by the project warm (from its previous "
-        "solution) and cold (from the unconstrained optimum). A warm start keeps the multipliers "
+        "solution) and cold (from the unconstrained optimum), both in slices between IPOPT's solves "
+        "of the row, side by side (medians as above). A warm start keeps the multipliers "
         "while the constraints they hold are still the active ones (`kept`); keeps them and starts "
         "with the Newton steps when nothing is violated but some of them sit on constraints gone "
         "inactive (`kept, Newton first`: an obstacle moved away); otherwise (a new contact) it starts "
