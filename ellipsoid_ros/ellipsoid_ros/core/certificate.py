@@ -99,6 +99,7 @@ class _Path:
         self.u = trajectory.u
         self.U = trajectory.U
         self.zero_drift = not np.any(self.A)
+        self.norm_A = 0.0 if self.zero_drift else float(np.linalg.norm(self.A, 2))  # ‖A‖₂
         self._cache: dict[float, tuple[FloatArray, FloatArray]] = {}
 
     def _discrete(self, sigma: float) -> tuple[FloatArray, FloatArray]:
@@ -213,9 +214,9 @@ def _support_margin(
     """``f(l, t) = ⟨l, q − q_b(t)⟩ − ‖Xᵀl‖ − sqrt(lᵀ Q_b l)`` at the given points (rows of ``l``)."""
     obstacle = scenario.obstacles[b]
     centre = obstacle.center_at(points.t[index], scenario.t0)
-    along = np.einsum("ki,ki->k", l, points.q[index] - centre)
-    own = np.linalg.norm(np.einsum("kji,kj->ki", points.X[index], l), axis=1)
-    other = np.sqrt(np.einsum("ki,ij,kj->k", l, obstacle.configuration, l))
+    along = np.sum(l * (points.q[index] - centre), axis=1)
+    own = np.linalg.norm(np.matmul(l[:, None, :], points.X[index])[:, 0], axis=1)  # ‖Xᵀl‖
+    other = np.sqrt(np.sum((l @ obstacle.configuration) * l, axis=1))
     result: FloatArray = along - own - other
     return result
 
@@ -234,7 +235,7 @@ class _Pieces:
 def _bound_pieces(scenario: Scenario, path: _Path, points: _Points, a: np.ndarray, b: np.ndarray) -> _Pieces:
     """Sound bounds of ``‖X‖₂``, ``σmin(X)`` and each clearance on every piece (module notes)."""
     tau = points.t[b] - points.t[a]
-    norm_A = float(np.linalg.norm(path.A, 2))
+    norm_A = path.norm_A
     if norm_A > 0.0:
         factor = tau**2 / 8.0 * norm_A * np.exp(norm_A * tau)
         eps_q = factor * np.minimum(points.q_rate[a], points.q_rate[b])

@@ -1015,6 +1015,12 @@ def _simulate(P: _Problem, w: FloatArray) -> FloatArray:
 #: Active constraints beyond which the Newton step is not tried (its Schur complement is dense).
 _NEWTON_MAX_ROWS = 600
 
+#: A full Newton step at most this long (relative to the controls) settles the steps...
+_NEWTON_SETTLED = 1e-6
+#: ...as does one at most ``[0]`` long and at most ``[1]`` times the previous full step (the
+#: convergence is then visibly superlinear: the next step would be of the order of its square).
+_NEWTON_SUPERLINEAR = (1e-4, 0.1)
+
 
 @dataclass
 class _Rows:
@@ -1270,8 +1276,9 @@ def _newton_steps(
     augmented-Lagrangian loop that follows still decides convergence. Above
     ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
 
-    Stops after ``steps`` models, or after a full step shorter than ``1e-6`` (relative) that
-    leaves the violation below ``accept`` (settled: the point is stationary to that step).
+    Stops after ``steps`` models, or after a full step that leaves the violation below
+    ``accept`` and is shorter than ``_NEWTON_SETTLED`` (relative), or than ``_NEWTON_SUPERLINEAR``
+    after a full step ten times as long (settled: the point is stationary to that step).
     Returns the new point, or ``None`` when no step was accepted (``mult`` is then untouched,
     else updated in place), the number of models built (the work done, counted as iterations,
     accepted or not) and whether it settled.
@@ -1281,6 +1288,7 @@ def _newton_steps(
     taken = 0
     passes = 0
     settled = False
+    previous = math.inf  # the relative length of the last full step
     for _ in range(steps):
         rows = _active_rows(P, z, w, values, mult)
         M = rows.c.size
@@ -1344,7 +1352,11 @@ def _newton_steps(
         taken += 1
         _set_multipliers(mult, rows, rows.lam + alpha * nu)
         z, w, values = z_t, w_t, v_t
-        small = float(np.max(np.abs(alpha * step_w), initial=0.0)) <= 1e-6 * (1.0 + float(np.max(np.abs(w))))
+        size = float(np.max(np.abs(alpha * step_w), initial=0.0)) / (1.0 + float(np.max(np.abs(w))))
+        small = size <= _NEWTON_SETTLED or (
+            size <= _NEWTON_SUPERLINEAR[0] and size <= _NEWTON_SUPERLINEAR[1] * previous
+        )
+        previous = size if alpha == 1.0 else math.inf
         if alpha == 1.0 and small and max(values.violations(P).values(), default=0.0) <= accept:
             settled = True
             break
