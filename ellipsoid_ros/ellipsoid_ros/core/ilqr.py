@@ -945,31 +945,34 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
     L[:, nw:, :nw] = np.swapaxes(der.lwz, 1, 2)
     L[:, nw:, nw:ny] = der.lzz[:N]
     L[:, nw:, ny] = der.lz[:N]
-    S_all = np.empty((N, nw, nz + 1))  # [K d]
-    Qw_all = np.empty((N, nw, ny + 1))  # [Q_ww Q_wz Q_w]
+    S_all = np.empty((N, nw, nz + 1))  # [K d], negated in the loop
+    Qa_all = np.empty((N, ny, ny + 1))  # the stage matrices; rows w: [Q_ww Q_wz Q_w]
     V_all = np.empty((N + 1, nz, nz + 1))  # [V_zz V_z]
-    V = np.empty((nz, nz + 1))
+    V = V_all[N]
     V[:, :nz] = der.lzz[N]
     V[:, nz] = der.lz[N]
-    V_all[N] = V
     reg_w = reg * np.eye(nw)
     posv = _POSV
+    # Every product writes into its place in the stacks (each numpy call costs microseconds).
     for k in range(N - 1, -1, -1):
-        Qa = L[k] + ABt @ (V @ AB1)
-        Qw_all[k] = Qa[:nw]
+        Qa = Qa_all[k]
+        np.matmul(ABt, V @ AB1, out=Qa)
+        Qa += L[k]
         H = Qa[:nw, :nw] + reg_w if reg else Qa[:nw, :nw]
         _, sol, info = posv(H, Qa[:nw, nw:])
         if info != 0:
             return None  # Q_ww + reg I not positive definite: refuse the pass
-        S = -sol
-        S_all[k] = S
-        V = Qa[nw:, nw:] + Qa[nw:, :nw] @ S
+        S_all[k] = sol  # S = −sol
+        V = V_all[k]
+        np.matmul(Qa[nw:, :nw], sol, out=V)
+        np.subtract(Qa[nw:, nw:], V, out=V)
         if reg:
-            V -= reg * (S[:, :nz].T @ S)
+            V -= reg * (sol[:, :nz].T @ sol)
         Vzz = V[:, :nz]
         Vzz += Vzz.T
         Vzz *= 0.5
-        V_all[k] = V
+    np.negative(S_all, out=S_all)
+    Qw_all = Qa_all[:, :nw]
     K = S_all[:, :, :nz]
     d = S_all[:, :, nz]
     Qww = Qw_all[:, :, :nw]
