@@ -177,7 +177,7 @@ class ConstrainedOptions:
         (the model it builds may take up to four backward passes); not tried with more than
         600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
-        without / with 2.5× (median; paper 20 → 9, 3-D 43 → 18), time 1.1× to 2.7×.
+        without / with 2.9× (median; paper 20 → 6, 3-D 43 → 10), time 1.0× to 3.2×.
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step. The inner iLQR loop hands over to them
