@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import time
@@ -77,23 +78,25 @@ def test_feedback_needs_a_layout_of_at_least_n_plus_one_members() -> None:
     assert config.use_feedback and len(config.layout) == 6
 
 
-@pytest.fixture
-def node() -> Iterator[PlannerNode]:
+@contextlib.contextmanager
+def running_node(**parameters: Any) -> Iterator[PlannerNode]:
+    """A planner node in a context of its own, with these parameter overrides; destroyed after."""
     context = rclpy.context.Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    planner = PlannerNode(
-        context=context,
-        parameter_overrides=[
-            Parameter("scenario", value=str(SCENARIO)),
-            Parameter("start_wait", value=30.0),  # keep the solver idle: only the callbacks are tested
-            Parameter("solver_process", value=False),
-        ],
-    )
+    overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+    planner = PlannerNode(context=context, parameter_overrides=overrides)
     try:
         yield planner
     finally:
         planner.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def node() -> Iterator[PlannerNode]:
+    # start_wait keeps the solver idle: only the callbacks are tested
+    with running_node(scenario=str(SCENARIO), start_wait=30.0, solver_process=False) as planner:
+        yield planner
 
 
 def test_a_bad_marker_array_is_refused_whole_and_counted(node: PlannerNode) -> None:
@@ -145,17 +148,8 @@ def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch:
         raise ModuleNotFoundError("No module named 'ellipsoid_ros.core.ilqr'")
 
     monkeypatch.setattr(planner_module, "solve", missing)
-    context = rclpy.context.Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = PlannerNode(
-        context=context,
-        parameter_overrides=[
-            Parameter("scenario", value=str(SCENARIO)),
-            Parameter("start_wait", value=0.0),
-            Parameter("solver_process", value=False),  # the patched solve lives in this process
-        ],
-    )
-    try:
+    # solver_process false: the patched solve lives in this process
+    with running_node(scenario=str(SCENARIO), start_wait=0.0, solver_process=False) as node:
         deadline = time.monotonic() + 10.0
         while node.diagnostics_values()["replans_failed"] == 0:
             assert time.monotonic() < deadline, "no failed replan reported"
@@ -163,9 +157,6 @@ def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch:
         values = node.diagnostics_values()
         assert "not available" in values["last_failure"] and "ilqr" in values["last_failure"]
         assert values["phase"] == "planning" and values["plan_id"] == -1
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def test_a_plan_solved_after_its_horizon_is_reported_and_its_target_not_held(
@@ -187,18 +178,8 @@ def test_a_plan_solved_after_its_horizon_is_reported_and_its_target_not_held(
     del data["target"]
     scenario = tmp_path / "no_target.yaml"
     scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
-    context = rclpy.context.Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = PlannerNode(
-        context=context,
-        parameter_overrides=[
-            Parameter("scenario", value=str(scenario)),
-            Parameter("method", value="paper"),
-            Parameter("horizon", value=0.3),
-            Parameter("solver_process", value=False),  # the patched solve lives in this process
-        ],
-    )
-    try:
+    parameters = {"scenario": str(scenario), "method": "paper", "horizon": 0.3, "solver_process": False}
+    with running_node(**parameters) as node:
         node._on_target(conv.pose_covariance_from_ellipsoid(np.array([2.0, 1.0]), np.eye(2) * 0.2, "map"))
         deadline = time.monotonic() + 10.0
         while node.diagnostics_values()["replans"] == 0:
@@ -213,6 +194,3 @@ def test_a_plan_solved_after_its_horizon_is_reported_and_its_target_not_held(
         err = capfd.readouterr().err
         warning = r"plan 0 took \d+\.\d\d s, longer than the 0\.[23]\d s its horizon had left"
         assert re.search(warning, err), err
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
