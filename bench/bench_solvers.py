@@ -71,6 +71,11 @@ REFINE_MAX_S = 30.0
 #: Solves slower than this (seconds) run once, not ``repeats`` times, to keep `make bench` short.
 SLOW_SOLVE_S = 5.0
 
+#: IPOPT's second barrier strategy is skipped only after a default solve slower than this (seconds):
+#: on a slow machine the 5 s of ``SLOW_SOLVE_S`` left IPOPT without its faster strategy in half the
+#: cases (3-D after the obstacle moved: monotone 10.3 s, where adaptive had been 43 % faster).
+SECOND_STRATEGY_MAX_S = 60.0
+
 #: The project's solves of one problem take at least this long in all (and run ``repeats`` times
 #: at least, ``PROJECT_MAX_RUNS`` at most), in slices between IPOPT's solves (:class:`_ProjectSampler`):
 #: a median of three 30 ms solves would sit inside one slow stretch of a shared machine.
@@ -289,7 +294,7 @@ def _ipopt_runs(
     for strategy in IPOPT_STRATEGIES:
         if strategy != IPOPT_STRATEGIES[0]:
             first = out["strategies"][IPOPT_STRATEGIES[0]]
-            if first["success"] and first["ipopt_s"] > SLOW_SOLVE_S:
+            if first["success"] and first["ipopt_s"] > SECOND_STRATEGY_MAX_S:
                 # A slow but successful default solve is not retried (bench budget); noted in the table.
                 out["skipped"] = f"{strategy}: not run (default succeeded in {first['ipopt_s']:.0f} s)"
                 continue
