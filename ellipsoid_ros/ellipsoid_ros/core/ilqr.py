@@ -2055,9 +2055,9 @@ def _state_constraint_values(
     n, nb = P.n, P.nb
     K = q.shape[0]
     out = np.full((K, nb + 2), -np.inf)
+    Q = X @ np.swapaxes(X, 1, 2)
     if nb:
         q_b = np.stack([ob.center_at(t, P.scenario.t0) for ob in P.scenario.obstacles], axis=1)
-        Q = X @ np.swapaxes(X, 1, 2)
         sd, _ = signed_distance_batch(
             (q[:, None, :] - q_b).reshape(-1, n),
             np.repeat(Q, nb, axis=0),
@@ -2066,7 +2066,7 @@ def _state_constraint_values(
         )
         out[:, :nb] = P.delta + P.margin - sd.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
-        lam = np.linalg.eigvalsh(X @ np.swapaxes(X, 1, 2))
+        lam = np.linalg.eigvalsh(Q)
         if "size_max" in P.kinds:
             out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
         if "size_min" in P.kinds:
