@@ -647,16 +647,16 @@ class PlannerNode(Node):
                         )
                 else:
                     accepted = self.manoeuvre.accept(request, result)
-                    late = self._now() - request.t_final
-                    if accepted and late >= 0.0:
-                        # The horizon ran out while the plan was solved: nothing of it is left to fly.
-                        self.get_logger().warning(
-                            f"plan {request.id} took {elapsed:.2f} s, longer than the "
-                            f"{request.t_final - request.t_start:.2f} s its horizon had left: it ended "
-                            f"{late:.2f} s ago and the container holds where it is; give a longer "
-                            "'horizon' or use method 'paper'"
-                        )
                     if accepted:
+                        late = self._now() - request.t_final
+                        if late >= 0.0:
+                            # The horizon ran out while the plan was solved: nothing of it is left to fly.
+                            self.get_logger().warning(
+                                f"plan {request.id} took {elapsed:.2f} s, longer than the "
+                                f"{request.t_final - request.t_start:.2f} s its horizon had left: it "
+                                f"ended {late:.2f} s ago and the container holds where it is; give a "
+                                "longer 'horizon' or use method 'paper'"
+                            )
                         self._request_started[request.id] = change_at if change_at is not None else math.nan
                         self._solve_times[request.id] = result.solve_time_s
                         self._replan_times[request.id] = elapsed
