@@ -453,9 +453,12 @@ def test_a_target_on_the_topic_starts_a_manoeuvre_and_a_new_one_replans_over_the
 ) -> None:
     scenario_path = write_scenario(tmp_path, target=False)
     watch.publish("obstacles", obstacle_array())
-    # The paper method, whose solves fit in the 2 s horizon on any machine (the horizon runs from
-    # the target's arrival; a plan that comes later than that is the next test's case).
-    parameters = {"scenario": str(scenario_path), "horizon": 2.0, "method": "paper"}
+    # The horizon runs from the target's arrival, so the first plan must come well within it: the
+    # paper method's solves take milliseconds, but the first one can wait for the solver process's
+    # warm-up (2.5 s seen on a slow machine). A plan that comes later than its horizon is tested in
+    # tests/ros/test_planner_node.py.
+    horizon = 5.0
+    parameters = {"scenario": str(scenario_path), "horizon": horizon, "method": "paper"}
     start_node("planner", PLANNER_YAML, parameters)
     watch.wait_for(lambda: planner_status(watch).get("phase") == "idle", 30.0, "an idle planner")
     first = np.array([2.0, 1.0])
@@ -471,8 +474,8 @@ def test_a_target_on_the_topic_starts_a_manoeuvre_and_a_new_one_replans_over_the
         lambda: (s := planner_status(watch)).get("t_final") != status["t_final"] and s, 10.0, "the replan"
     )
     assert "target" in status["plan_reason"]
-    assert float(status["t_final"]) - float(status["t"]) == pytest.approx(2.0, abs=0.3)  # a new horizon
-    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 10.0, "the end")
+    assert float(status["t_final"]) - float(status["t"]) == pytest.approx(horizon, abs=0.3)  # a new horizon
+    watch.wait_for(lambda: planner_status(watch).get("phase") == "holding", 15.0, "the end")
     assert planner_status(watch)["reached_target"] == "true"
     last = watch.received["container/setpoint"][-1].msg
     q, X = conv.ellipsoid_from_pose_covariance(last, 2, "map")
