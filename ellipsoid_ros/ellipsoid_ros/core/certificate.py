@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .batched import apply, gram, outer_products
 from .dynamics import discretize
 from .ellipsoid import signed_distances
 from .errors import EllipsoidError
@@ -117,7 +118,7 @@ class _Path:
         """``(q, X)`` at ``t_k + σ`` on step ``k`` with the controls of step ``k`` held."""
         if self.zero_drift:  # A_d = I, B_d = σ B: one vectorised expression
             Bu = self.u[step] @ self.B.T
-            BU = np.einsum("ij,kjl->kil", self.B, self.U[step])
+            BU = apply(self.B, self.U[step])
             return self.q[step] + sigma[:, None] * Bu, self.X[step] + sigma[:, None, None] * BU
         n = self.q.shape[1]
         q = np.empty((step.size, n))
@@ -127,7 +128,7 @@ class _Path:
             k = step[rows]
             A_d, B_d = self._discrete(float(value))
             q[rows] = self.q[k] @ A_d.T + self.u[k] @ B_d.T
-            X[rows] = np.einsum("ij,kjl->kil", A_d, self.X[k]) + np.einsum("ij,kjl->kil", B_d, self.U[k])
+            X[rows] = apply(A_d, self.X[k]) + apply(B_d, self.U[k])
         return q, X
 
 
@@ -171,12 +172,11 @@ def _evaluate(
     moving = step >= 0
     k = np.where(moving, step, 0)
     q_dot = q @ A.T + path.u[k] @ B.T
-    X_dot = np.einsum("ij,kjl->kil", A, X) + np.einsum("ij,kjl->kil", B, path.U[k])
+    X_dot = apply(A, X) + apply(B, path.U[k])
     q_rate = np.where(moving, np.linalg.norm(q_dot, axis=1), 0.0)
     X_rate = np.where(moving, np.linalg.norm(X_dot, axis=(1, 2)), 0.0)
     singular = _singular_values(X)
-    Q = X @ np.swapaxes(X, 1, 2)
-    Q = 0.5 * (Q + np.swapaxes(Q, 1, 2))
+    Q = outer_products(X)  # symmetric to the last bit
     n = q.shape[1]
     sd = np.empty((len(scenario.obstacles), t.size))
     direction = np.empty((len(scenario.obstacles), t.size, n))
@@ -200,7 +200,7 @@ def _evaluate(
         X=X,
         q_rate=q_rate,
         X_rate=X_rate,
-        gram=np.einsum("kji,kjl->kil", X, X),
+        gram=gram(X),
         sigma_max=singular[:, 0],
         sigma_min=singular[:, -1],
         sd=sd,
@@ -245,7 +245,7 @@ def _bound_pieces(scenario: Scenario, path: _Path, points: _Points, a: np.ndarra
     size_max = np.maximum(points.sigma_max[a], points.sigma_max[b]) + eps_X
     if scenario.constraints.r_min > 0.0:
         delta = points.X[b] - points.X[a]
-        cross = np.einsum("kji,kjl->kil", delta, delta)
+        cross = gram(delta)
         from_a = np.minimum(points.sigma_min[a] ** 2, _smallest_eigenvalues(points.gram[b] - cross))
         from_b = np.minimum(points.sigma_min[b] ** 2, _smallest_eigenvalues(points.gram[a] - cross))
         size_min = np.sqrt(np.maximum(np.maximum(from_a, from_b), 0.0)) - eps_X

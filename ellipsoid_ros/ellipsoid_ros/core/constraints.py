@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from .batched import matvec, outer_products
 from .ellipsoid import ascend_circle
 from .validation import FloatArray
 
@@ -60,8 +61,8 @@ def _support_terms(
     l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """``f(l) = ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l)`` and its pieces; ``l`` may carry a leading axis."""
-    Ql = np.einsum("...ij,...j->...i", Q, l)
-    Qbl = np.einsum("...ij,...j->...i", Qb, l)
+    Ql = matvec(Q, l)
+    Qbl = matvec(Qb, l)
     s1 = np.sqrt(np.maximum(np.einsum("...i,...i->...", l, Ql), 1e-300))
     s2 = np.sqrt(np.maximum(np.einsum("...i,...i->...", l, Qbl), 1e-300))
     f = np.einsum("...i,...i->...", l, d) - s1 - s2
@@ -155,20 +156,63 @@ def signed_distance_batch(
 
     if n == 2:
         return ascend_circle(l, d, Q, Qb, scale, max_iter, tol)
+    l = _ascend_sphere(l, d, Q, Qb, scale, max_iter, tol)
+    sd = _support_terms(l, d, Q, Qb)[0]
+    return sd, l
+
+
+def _solve_symmetric(H: FloatArray, g: FloatArray) -> FloatArray:
+    """``H⁻¹ g`` for a stack of symmetric ``H (K, n, n)``, ``g (K, n)``; by cofactors for 3 × 3.
+
+    numpy's batched ``solve`` costs about a microsecond a matrix here, the cofactors a tenth of it.
+    (For the Newton steps of :func:`_ascend_sphere`, whose line search and stopping test judge the
+    step, a step as accurate as LU's is not needed.)
+    """
+    if H.shape[-1] != 3:
+        return np.asarray(np.linalg.solve(H, g[..., None])[..., 0], dtype=np.float64)
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    e, f, i = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    A = e * i - f * f
+    B = c * f - b * i
+    C = b * f - c * e
+    E = a * i - c * c
+    F = b * c - a * f
+    I = a * e - b * b
+    det = a * A + b * B + c * C
+    x, y, z = g[:, 0], g[:, 1], g[:, 2]
+    out = np.empty_like(g)
+    out[:, 0] = A * x + B * y + C * z
+    out[:, 1] = B * x + E * y + F * z
+    out[:, 2] = C * x + F * y + I * z
+    out /= det[:, None]
+    return out
+
+
+def _ascend_sphere(
+    l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray, scale: FloatArray, max_iter: int, tol: float
+) -> FloatArray:
+    """The maximisers of :func:`signed_distance_batch` for ``n ≥ 3`` from the starting directions ``l``.
+
+    Newton on the unit sphere with backtracking; rows drop out when their Riemannian gradient is
+    below ``tol · scale`` or their line search fails. The rows still running are kept as their
+    own compact arrays between iterations (gathering them anew costs more than the step).
+    """
+    l = l.copy()
+    n = d.shape[1]
     eye = np.eye(n)
-    active = np.arange(K)
+    active = np.arange(d.shape[0])
+    la, da, Qa, Qba, sa = l, d, Q, Qb, scale
     for _ in range(max_iter):
         if active.size == 0:
             break
-        la, da, Qa, Qba, sa = l[active], d[active], Q[active], Qb[active], scale[active]
         f, Ql, Qbl, s1, s2, grad = _support_terms(la, da, Qa, Qba)
         g_r = grad - f[:, None] * la
-        done = np.linalg.norm(g_r, axis=1) <= tol * sa
-        keep = ~done
-        if not np.any(keep):
-            break
-        active, la, da, Qa, Qba, sa = active[keep], la[keep], da[keep], Qa[keep], Qba[keep], sa[keep]
-        f, Ql, Qbl, s1, s2, g_r = f[keep], Ql[keep], Qbl[keep], s1[keep], s2[keep], g_r[keep]
+        keep = ~(np.sqrt(np.sum(g_r * g_r, axis=1)) <= tol * sa)  # (NaN rows run on, as before)
+        if not keep.all():
+            if not keep.any():
+                break
+            active, la, da, Qa, Qba, sa = active[keep], la[keep], da[keep], Qa[keep], Qba[keep], sa[keep]
+            f, Ql, Qbl, s1, s2, g_r = f[keep], Ql[keep], Qbl[keep], s1[keep], s2[keep], g_r[keep]
         hess = (
             (Ql[:, :, None] * Ql[:, None, :]) / (s1**3)[:, None, None]
             - Qa / s1[:, None, None]
@@ -183,16 +227,16 @@ def signed_distance_batch(
             e, V = np.linalg.eigh(H[inside])
             e = np.minimum(e, -1e-8 * sa[inside, None])
             H[inside] = (V * e[:, None, :]) @ np.swapaxes(V, 1, 2)
-        step = -np.linalg.solve(H, g_r[..., None])[..., 0]
+        step = -_solve_symmetric(H, g_r)
         step -= np.sum(step * la, axis=1)[:, None] * la
-        snorm = np.linalg.norm(step, axis=1)
+        snorm = np.sqrt(np.sum(step * step, axis=1))
         step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))[:, None]
         t = np.ones(active.size)
         accepted = np.zeros(active.size, dtype=bool)
         new_l = la.copy()
         for _ in range(40):
             trial = la + t[:, None] * step
-            trial /= np.linalg.norm(trial, axis=1)[:, None]
+            trial /= np.sqrt(np.sum(trial * trial, axis=1))[:, None]
             f_trial = _support_terms(trial, da, Qa, Qba)[0]
             good = ~accepted & (f_trial >= f - 1e-15 * sa)
             new_l[good] = trial[good]
@@ -201,9 +245,17 @@ def signed_distance_batch(
                 break
             t = np.where(accepted, t, 0.5 * t)
         l[active] = new_l
-        active = active[accepted]
-    sd = _support_terms(l, d, Q, Qb)[0]
-    return sd, l
+        la = new_l
+        if not accepted.all():
+            active, la, da, Qa, Qba, sa = (
+                active[accepted],
+                la[accepted],
+                da[accepted],
+                Qa[accepted],
+                Qba[accepted],
+                sa[accepted],
+            )
+    return l
 
 
 def obstacle_constraint(
@@ -236,7 +288,7 @@ def obstacle_constraint(
     l : ndarray, shape (K, n)
         The maximising directions ``l*``.
     """
-    Q = X @ np.swapaxes(X, 1, 2)
+    Q = outer_products(X)
     sd, l = signed_distance_batch(q - q_b, Q, Q_b, l0)
     root = np.sqrt(np.einsum("ki,ki->k", l, np.einsum("kij,kj->ki", Q, l)))
     lX = np.einsum("ki,kij->kj", l, X)
@@ -268,8 +320,7 @@ def eigen_constraints(X: FloatArray, radius: float, upper: bool) -> tuple[FloatA
     V : ndarray, shape (K, n, n)
         Eigenvectors as columns.
     """
-    Q = X @ np.swapaxes(X, 1, 2)
-    lam, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
+    lam, V = np.linalg.eigh(outer_products(X))
     sign = 1.0 if upper else -1.0
     c = sign * (lam - radius**2) / (2.0 * radius)
     vX = np.einsum("kai,kab->kib", V, X)  # row i: v_iᵀ X
@@ -315,7 +366,7 @@ def signed_distance_hessian(
     Qbl = np.einsum("kab,kb->ka", Qb, l)
     s2 = np.sqrt(np.maximum(np.einsum("ka,ka->k", l, Qbl), 1e-300))
     f = np.einsum("ka,ka->k", l, d) - r - s2
-    Q = np.einsum("kab,kcb->kac", X, X)
+    Q = outer_products(X)
     hess_ll = (
         Ql[:, :, None] * Ql[:, None, :] / (r**3)[:, None, None]
         - Q / r[:, None, None]

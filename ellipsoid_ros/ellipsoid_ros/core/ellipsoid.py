@@ -57,6 +57,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from .batched import matvec
 from .errors import EllipsoidError
 from .validation import FloatArray, check_shape_factor, check_spd, check_vector
 
@@ -449,7 +450,8 @@ def _signed_distance_2d(
 
 def _quadratic_forms(L: FloatArray, Q: FloatArray) -> FloatArray:
     """``lᵀ Q l`` for each row ``l`` of ``L`` (``Q`` shape (n, n) or one per row (K, n, n))."""
-    forms: FloatArray = np.einsum("ki,ij,kj->k" if Q.ndim == 2 else "ki,kij,kj->k", L, Q, L)
+    QL = L @ Q.T if Q.ndim == 2 else matvec(Q, L)
+    forms: FloatArray = np.sum(L * QL, axis=1)
     return forms
 
 

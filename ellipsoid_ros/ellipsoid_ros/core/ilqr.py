@@ -67,6 +67,7 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack, solve_triangular
 from scipy.optimize import nnls
 
+from .batched import apply, det, outer_products
 from .certificate import certify, unchecked_certificate
 from .constraints import (
     from_vector,
@@ -288,7 +289,12 @@ class _Problem:
 
 
 def _kron_eye(n: int, M: FloatArray) -> FloatArray:
-    return np.asarray(np.kron(np.eye(n), M), dtype=np.float64)
+    """``I_n ⊗ M`` (block diagonal; ``np.kron`` costs a hundred microseconds a call)."""
+    r, c = M.shape
+    out = np.zeros((n * r, n * c))
+    for i in range(n):
+        out[i * r : (i + 1) * r, i * c : (i + 1) * c] = M
+    return out
 
 
 _DISCRETE_CACHE: dict[tuple[bytes, bytes, tuple[int, int], float], tuple[FloatArray, FloatArray]] = {}
@@ -568,7 +574,7 @@ def _values(
     qc, Xc = _check_states(P, z, w)
     C, n, nb = P.points, P.n, P.nb
     eye = np.eye(n)
-    Qc = Xc @ np.swapaxes(Xc, 1, 2)
+    Qc = outer_products(Xc)
     lam_Q, V = _symmetric_eigen(Qc)
     if nb:
         # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
@@ -608,7 +614,7 @@ def _values(
     if "size_min" in P.kinds:
         # In σ itself: the gradient −v vᵀ X / σmin keeps unit size however thin the container gets.
         size_min = P.r_min - sigma[:, 0] + P.margin
-    oriented = bool(np.all(np.linalg.det(Xc[1:]) > 0.0)) if C > 1 else True
+    oriented = bool(np.all(det(Xc[1:]) > 0.0)) if C > 1 else True
     del eye
     u, U = from_vector(w, P.m, P.n)
     c_u = norm_constraint(u, P.mu)[0] + P.margin if "control_u" in P.kinds else np.zeros(P.N)
@@ -723,7 +729,7 @@ def _clearance_gradients(l: FloatArray, Xc: FloatArray) -> FloatArray:
 
     ``∂sd/∂q = l`` and ``∂sd/∂X = −l lᵀX / sqrt(lᵀ X Xᵀ l)`` (envelope theorem, MATH §3).
     """
-    Q = Xc @ np.swapaxes(Xc, 1, 2)
+    Q = outer_products(Xc)
     root = np.sqrt(_forms(l, Q))
     lX = np.einsum("kbi,kij->kbj", l, Xc)
     g_X = np.einsum("kbi,kbj->kbij", l, lX) / root[:, :, None, None]
@@ -753,9 +759,11 @@ def _target_gradient(P: _Problem, z_N: FloatArray, kind: str) -> FloatArray:
 
 
 def _derivatives(
-    P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _Multipliers, exact: bool = False
+    P: _Problem, z: FloatArray, w: FloatArray, v: _Values | None, mult: _Multipliers, exact: bool = False
 ) -> _Derivatives:
     """Gradient and Gauss–Newton Hessian of the augmented Lagrangian, per stage (all steps at once).
+
+    ``v`` is ``None`` only for a problem without constraints (``P.kinds`` empty): the cost alone.
 
     ``exact``: the whole curvature of the clearance and of ``−σmin`` (the Newton steps' model),
     not only their convex parts. The others are as in the iterations: the controls' and the
@@ -784,6 +792,10 @@ def _derivatives(
     lz[N] = to_vector(2 * P.lam_q * (q[-1] - P.q_T), 2 * P.lam_X * (X[-1] - P.X_T))
     lzz[N, idx_z[:n], idx_z[:n]] += 2 * P.lam_q
     lzz[N, idx_z[n:], idx_z[n:]] += 2 * P.lam_X
+    if v is None:
+        if P.kinds:
+            raise ValueError(f"the constraints {P.kinds} need their values")
+        return _Derivatives(lz=lz, lw=lw, lzz=lzz, lww=lww, lwz=lwz)
 
     # State constraints at the check points: gradients g (in z-space), weights λ̃ and ρ·[active].
     Xc = v.Xc
@@ -977,8 +989,8 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
     d = S_all[:, :, nz]
     Qww = Qw_all[:, :, :nw]
     Qw = Qw_all[:, :, ny]
-    dV1 = float(np.einsum("ki,ki->", d, Qw))
-    dV2 = 0.5 * float(np.einsum("ki,kij,kj->", d, Qww, d))
+    dV1 = float(np.vdot(d, Qw))
+    dV2 = 0.5 * float(np.vdot(d, np.einsum("kij,kj->ki", Qww, d)))
     return _Backward(
         K=np.ascontiguousarray(K),
         d=np.ascontiguousarray(d),
@@ -2039,7 +2051,7 @@ def _unconstrained_controls(P: _Problem) -> FloatArray:
     w = np.zeros((P.N, P.nw))
     z = _simulate(P, w)
     mult = _Multipliers.zeros(bare, 1.0)
-    der = _derivatives(bare, z, w, _values(bare, z, w, None), mult)
+    der = _derivatives(bare, z, w, None, mult)
     bw = _backward(bare, der, 0.0)
     assert bw is not None  # the stage Hessians are h α I + ... ≻ 0
     return _rollout(bare, z, w, bw)[1]
@@ -2055,7 +2067,7 @@ def _state_constraint_values(
     n, nb = P.n, P.nb
     K = q.shape[0]
     out = np.full((K, nb + 2), -np.inf)
-    Q = X @ np.swapaxes(X, 1, 2)
+    Q = outer_products(X)
     if nb:
         q_b = np.stack([ob.center_at(t, P.scenario.t0) for ob in P.scenario.obstacles], axis=1)
         sd, _ = signed_distance_batch(
@@ -2105,7 +2117,7 @@ def _refinement_points(
     q, X = from_vector(z, n)
     u, U = from_vector(w, P.m, n)
     qf = np.einsum("fab,kb->kfa", A_f, q[near]) + np.einsum("fab,kb->kfa", B_f, u[near])
-    Xf = np.einsum("fab,kbc->kfac", A_f, X[near]) + np.einsum("fab,kbc->kfac", B_f, U[near])
+    Xf = apply(A_f, X[near]) + apply(B_f, U[near])
     tf = P.t[near][:, None] + P.h * fractions[None, :]
     # Each fine point starts its signed distances from the maximisers of the check point before it.
     check = np.minimum(near[:, None] * S + np.arange(F + 1)[None, :] // fine, P.C - 1)

@@ -1,0 +1,83 @@
+"""Products of stacks of tiny matrices, written as loops over their few entries.
+
+The constrained method evaluates its constraints at hundreds of check points at once, on
+``(K, n, n)`` stacks with ``n`` = 2 or 3. For such shapes numpy's batched kernels (``matmul``,
+``einsum``, ``linalg.det``) spend 0.1–1 µs on every matrix, while a loop over the ``n²`` entries,
+each entry one vector operation over all ``K`` matrices, costs a tenth of that. Above
+:data:`LOOP_MAX` the loops grow as ``n³`` and these functions hand over to numpy.
+
+The results equal numpy's to rounding (the sums run in the same order, without BLAS blocking).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .validation import FloatArray
+
+__all__ = ["LOOP_MAX", "apply", "det", "gram", "matvec", "outer_products"]
+
+#: The largest ``n`` written as loops.
+LOOP_MAX = 4
+
+
+def outer_products(X: FloatArray) -> FloatArray:
+    """``X Xᵀ`` for a stack ``X (K, n, k)``: ``(K, n, n)``, symmetric to the last bit."""
+    K, n, k = X.shape
+    if n > LOOP_MAX or k > LOOP_MAX:
+        out: FloatArray = X @ np.swapaxes(X, 1, 2)
+        return out
+    out = np.empty((K, n, n))
+    for i in range(n):
+        for j in range(i, n):
+            acc = X[:, i, 0] * X[:, j, 0]
+            for c in range(1, k):
+                acc += X[:, i, c] * X[:, j, c]
+            out[:, i, j] = acc
+            if j != i:
+                out[:, j, i] = acc
+    return out
+
+
+def gram(X: FloatArray) -> FloatArray:
+    """``Xᵀ X`` for a stack ``X (K, n, k)``: ``(K, k, k)``, symmetric to the last bit."""
+    return outer_products(np.swapaxes(X, 1, 2))
+
+
+def det(X: FloatArray) -> FloatArray:
+    """Determinants of a stack of square ``X (K, n, n)``; closed forms for ``n ≤ 3``."""
+    n = X.shape[-1]
+    if n == 1:
+        return np.array(X[:, 0, 0], dtype=np.float64)
+    if n == 2:
+        return np.asarray(X[:, 0, 0] * X[:, 1, 1] - X[:, 0, 1] * X[:, 1, 0], dtype=np.float64)
+    if n == 3:
+        a, b, c = X[:, 0, 0], X[:, 0, 1], X[:, 0, 2]
+        d, e, f = X[:, 1, 0], X[:, 1, 1], X[:, 1, 2]
+        g, h, i = X[:, 2, 0], X[:, 2, 1], X[:, 2, 2]
+        return np.asarray(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g), dtype=np.float64)
+    return np.asarray(np.linalg.det(X), dtype=np.float64)
+
+
+def apply(A: FloatArray, X: FloatArray) -> FloatArray:
+    """``A X_k`` for one matrix ``A (..., r, n)`` and every ``X_k`` of a stack ``X (K, n, c)``.
+
+    Returns ``(K, ..., r, c)``: one BLAS product of ``A`` with the stack laid side by side.
+    """
+    out: FloatArray = np.moveaxis(np.tensordot(A, X, axes=([-1], [1])), -2, 0)
+    return out
+
+
+def matvec(M: FloatArray, v: FloatArray) -> FloatArray:
+    """``M_k v_k`` for ``M (K, n, n)`` and ``v (..., K, n)`` (leading axes broadcast): ``(..., K, n)``."""
+    n = M.shape[-1]
+    if n > LOOP_MAX:
+        out: FloatArray = (M @ v[..., None])[..., 0]
+        return out
+    out = np.empty(np.broadcast_shapes(v.shape, M.shape[:-1]))
+    for i in range(n):
+        acc = M[:, i, 0] * v[..., 0]
+        for j in range(1, n):
+            acc += M[:, i, j] * v[..., j]
+        out[..., i] = acc
+    return out

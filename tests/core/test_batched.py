@@ -1,0 +1,72 @@
+"""The loops over entries of :mod:`ellipsoid_ros.core.batched` against numpy's batched kernels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ellipsoid_ros.core import batched
+from ellipsoid_ros.core.constraints import _solve_symmetric
+
+# Shapes on both sides of the loop limit (LOOP_MAX = 4 loops, 5 falls back to numpy).
+SIZES = [1, 2, 3, 4, 5]
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261217)
+
+
+@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_outer_products_and_gram_match_matmul(rng: np.random.Generator, n: int, k: int) -> None:
+    X = rng.normal(size=(37, n, k))
+    Q = batched.outer_products(X)
+    np.testing.assert_allclose(Q, X @ np.swapaxes(X, 1, 2), rtol=0, atol=1e-13)
+    assert np.array_equal(Q, np.swapaxes(Q, 1, 2))  # symmetric to the last bit
+    G = batched.gram(X)
+    np.testing.assert_allclose(G, np.swapaxes(X, 1, 2) @ X, rtol=0, atol=1e-13)
+    assert G.shape == (37, k, k)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_det_matches_lapack(rng: np.random.Generator, n: int) -> None:
+    X = rng.normal(size=(41, n, n))
+    np.testing.assert_allclose(batched.det(X), np.linalg.det(X), rtol=1e-12, atol=1e-13)
+    # singular and orientation-reversing matrices keep their sign (0 and < 0)
+    if n > 1:
+        flat = X.copy()
+        flat[:, -1] = flat[:, 0]
+        assert np.all(np.abs(batched.det(flat)) <= 1e-12 * (1.0 + np.abs(X).max() ** n))
+    mirrored = X.copy()
+    mirrored[:, 0] *= -1.0
+    np.testing.assert_allclose(batched.det(mirrored), -np.linalg.det(X), rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_apply_matches_einsum_for_one_matrix_and_a_stack_of_them(rng: np.random.Generator, n: int) -> None:
+    X = rng.normal(size=(23, n, 2))
+    A = rng.normal(size=(3, n))
+    np.testing.assert_allclose(batched.apply(A, X), np.einsum("ij,kjl->kil", A, X), rtol=0, atol=1e-13)
+    F = rng.normal(size=(5, 4, n))
+    np.testing.assert_allclose(batched.apply(F, X), np.einsum("fab,kbc->kfac", F, X), rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_matvec_broadcasts_leading_axes(rng: np.random.Generator, n: int) -> None:
+    M = rng.normal(size=(19, n, n))
+    v = rng.normal(size=(19, n))
+    np.testing.assert_allclose(batched.matvec(M, v), np.einsum("kij,kj->ki", M, v), rtol=0, atol=1e-13)
+    candidates = rng.normal(size=(4, 19, n))
+    np.testing.assert_allclose(
+        batched.matvec(M, candidates), np.einsum("kij,bkj->bki", M, candidates), rtol=0, atol=1e-13
+    )
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_symmetric_solve_of_the_sphere_ascent_matches_lu(rng: np.random.Generator, n: int) -> None:
+    H = rng.normal(size=(50, n, n))
+    H = H + np.swapaxes(H, 1, 2) - 3.0 * n * np.eye(n)  # symmetric, mostly well conditioned
+    g = rng.normal(size=(50, n))
+    x = _solve_symmetric(H, g)
+    np.testing.assert_allclose(np.einsum("kij,kj->ki", H, x), g, rtol=0, atol=1e-11)
