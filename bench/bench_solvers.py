@@ -459,7 +459,14 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
         warm_guess = guess
         warm_source = "cold initial guess (project solver not available)"
     perturbations = [
-        ("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems, warm_guess)
+        ("obstacle moved 0.15 across the path", bsc.moved_obstacle(scenario), problems, warm_guess),
+        # What a replan of a moving obstacle sees: the obstacle a little further into the path.
+        (
+            f"obstacle moved {INTO_PATH} into the path",
+            bsc.moved_obstacle(scenario, shift=-INTO_PATH),
+            problems,
+            warm_guess,
+        ),
     ]
     case["warm"] = []
     if scenario.n == 2:
@@ -492,6 +499,9 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
         case["warm"].append(entry)
     return case
 
+
+#: How far the into-the-path warm start moves the obstacle towards the previous path.
+INTO_PATH = 0.02
 
 #: Steps into the plan at which the time-shift warm start replans (a fifth of N = 100).
 SHIFT_STEPS = 20

@@ -410,9 +410,11 @@ def _warm_against_cold(data: Any) -> list[str]:
         "of the row, side by side (medians as above). A warm start keeps the multipliers "
         "while the constraints they hold are still the active ones (`kept`); keeps them and starts "
         "with the Newton steps when nothing is violated but some of them sit on constraints gone "
-        "inactive (`kept, Newton first`: an obstacle moved away); otherwise (a new contact) it starts "
-        "from the previous controls alone (`dropped`; `core.ilqr.ConstrainedOptions."
-        "warm_multiplier_violation`). The last column is "
+        "inactive (`kept, Newton first`: an obstacle moved away); keeps them for a new contact that "
+        "is shallow (`kept, shallow contact`: an obstacle moved a little into the path); otherwise "
+        "(a deep new contact, as an obstacle added onto the path) it starts from the previous "
+        "controls alone (`dropped`; `core.ilqr.ConstrainedOptions.warm_multiplier_violation`). "
+        "The last column is "
         'the warm solve\'s `details["warm_multipliers"]`.',
         "",
         "| case | perturbation | warm ms / it | cold ms / it | cold / warm time | warm cost vs cold | "

@@ -406,6 +406,27 @@ def test_warm_start_after_the_obstacle_moved_off_the_path_starts_with_newton_ste
     assert plain.details["warm_multipliers"] == "dropped"
 
 
+def test_warm_start_after_the_obstacle_moved_a_little_into_the_path_keeps_the_multipliers(
+    paper_scenario: Scenario, paper_result: SolveResult
+) -> None:
+    """The rock moved 0.02 towards the path, as between two replans of a moving obstacle.
+
+    The new violation is shallow (a small fraction of the container's width): the old contact
+    still holds, so the multipliers are kept. An obstacle dropped onto the path is deep and
+    starts from the controls alone (the test of the crossing obstacle above).
+    """
+    rock = paper_scenario.obstacles[0]
+    across = np.array([-1.0, 1.0]) / math.sqrt(2.0)
+    into = paper_scenario.replace(obstacles=(dataclasses.replace(rock, center=rock.center - 0.02 * across),))
+    warm = solve_constrained(into, warm_start=paper_result)
+    cold = solve_constrained(into)
+    assert_safe(into, warm)
+    assert warm.details["warm_multipliers"] == "kept, shallow contact"
+    assert warm.converged and "warm_multipliers_abandoned_after" not in warm.details
+    assert warm.iterations < cold.iterations
+    assert abs(warm.details["objective"] - cold.details["objective"]) <= 1e-6 * cold.details["objective"]
+
+
 def test_warm_controls_of_a_shifted_replan_are_the_policy_stepped(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:

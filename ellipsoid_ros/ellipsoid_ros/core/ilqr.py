@@ -161,11 +161,16 @@ class ConstrainedOptions:
         previous point is a KKT point of a nearby problem and the solve starts with the Newton
         steps from the old multipliers (``"kept, Newton first"``; the bench's moved obstacles,
         table "Warm starts against a cold solve" of ``bench/RESULTS.md``). With a violation
-        (an obstacle added, or moved into the path) there is a new contact whose side may have
-        to be chosen as in a cold start: the old multipliers and their stiff penalties would
-        only slow the solve down, and it starts from the controls alone (``"dropped"``; tried
-        with the Newton steps first, obstacles moved into the path in 3-D took longer than a
-        cold solve). ``details["warm_multipliers"]`` says which.
+        there is a new contact. If it is shallow (no violation above a quarter of the
+        container's smallest semi-axis: an obstacle moved a little into the path, as between
+        two replans of a moving obstacle), the old contacts still hold and the solve keeps
+        their multipliers (``"kept, shallow contact"``; measured on obstacles moved 0.02 and
+        0.05 into the path of four scenarios, 42 iterations in all against 58 from the controls
+        alone). A deep one (an obstacle added onto the path) may change the way round, whose
+        side may have to be chosen as in a cold start: the old multipliers and their stiff
+        penalties would hold the path to the old contacts (a small obstacle dropped onto the
+        paper path: 35 iterations against 11), and it starts from the controls alone
+        (``"dropped"``). ``details["warm_multipliers"]`` says which.
     warm_penalty_max : float
         Cap on the penalties taken over from a warm start. Large penalties keep a shifted
         problem at its (Bellman) optimum; a lower cap lets the inner solve wander off it,
@@ -1628,7 +1633,8 @@ def solve_constrained(
         ``"value_hessian"`` ``(N + 1, n + n², n + n²)``, ``"max_violation_solver"`` (the
         tightened violations per kind at the check points), ``"outer_iterations"``,
         ``"warm_started"``, ``"warm_multipliers"`` (``"kept"``; ``"kept, Newton first"`` when
-        the contacts came free; ``"dropped"`` when they did not fit;
+        the contacts came free; ``"kept, shallow contact"`` for a shallow new contact;
+        ``"dropped"`` when they did not fit;
         ``"none"`` when the warm start had none or ``warm_multipliers=False``; ``"not used"``),
         ``"substeps"``, ``"margin"``, ``"target_enforced"``, ``"extra_check_points"``,
         ``"history"`` (one entry per outer iteration, with its violation and complementarity),
@@ -1781,6 +1787,8 @@ def _solve(
         if _contacts_released(P, values, opts):
             warm_multipliers = "kept, Newton first"
             newton_first = True
+        elif _shallow_contact(P, values):
+            warm_multipliers = "kept, shallow contact"
         else:
             warm_multipliers = "dropped"
             mult = _Multipliers.zeros(P, opts.penalty_initial)
@@ -2183,7 +2191,27 @@ def _multipliers_fit(P: _Problem, v: _Values, mult: _Multipliers, slack: float) 
 
 
 #: ``details["warm_multipliers"]`` of the warm starts that took the previous multipliers over.
-_KEPT = ("kept", "kept, Newton first")
+_KEPT = ("kept", "kept, Newton first", "kept, shallow contact")
+
+
+#: A new contact is shallow when no constraint is violated by more than this fraction of the
+#: container's smallest semi-axis along the warm start (see :func:`_shallow_contact`).
+_SHALLOW = 0.25
+
+
+def _shallow_contact(P: _Problem, v: _Values) -> bool:
+    """Whether a warm start's violation is a new contact that moves the plan by little.
+
+    An obstacle moved a little into the path (as between two replans of a moving obstacle):
+    the old contacts still hold, and so do their multipliers, and the solve converges faster
+    with them than from the controls alone. A deep one (an obstacle added onto the path) may
+    change the way round and the contacts with it, and the kept multipliers then hold the
+    path to the old ones (35 iterations against 11 for a small obstacle dropped onto the
+    paper path): those start from the controls alone.
+    """
+    largest = max(v.violations(P).values(), default=0.0)
+    width = float(np.min(v.sigma[1:, 0], initial=np.inf))
+    return 0.0 < largest <= _SHALLOW * width
 
 
 def _contacts_released(P: _Problem, v: _Values, opts: ConstrainedOptions) -> bool:
