@@ -70,3 +70,22 @@ def test_symmetric_solve_of_the_sphere_ascent_matches_lu(rng: np.random.Generato
     g = rng.normal(size=(50, n))
     x = _solve_symmetric(H, g)
     np.testing.assert_allclose(np.einsum("kij,kj->ki", H, x), g, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_inverse_matches_lapack_on_well_conditioned_stacks(rng: np.random.Generator, n: int) -> None:
+    X = rng.normal(size=(29, n, n)) + 3.0 * np.eye(n)
+    inverse = batched.inverse(X)
+    np.testing.assert_allclose(inverse, np.linalg.inv(X), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(inverse @ X, np.broadcast_to(np.eye(n), X.shape), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_largest_eigenvalue_matches_lapack_including_repeated_ones(rng: np.random.Generator, n: int) -> None:
+    S = rng.normal(size=(31, n, n))
+    S = S + np.swapaxes(S, 1, 2)
+    S[0] = 2.5 * np.eye(n)  # one eigenvalue, n times
+    S[1] = 0.0
+    np.testing.assert_allclose(
+        batched.largest_eigenvalue(S), np.linalg.eigvalsh(S)[:, -1], rtol=0, atol=1e-13
+    )

@@ -15,7 +15,7 @@ import numpy as np
 
 from .validation import FloatArray
 
-__all__ = ["LOOP_MAX", "apply", "det", "gram", "matvec", "outer_products"]
+__all__ = ["LOOP_MAX", "apply", "det", "gram", "inverse", "largest_eigenvalue", "matvec", "outer_products"]
 
 #: The largest ``n`` written as loops.
 LOOP_MAX = 4
@@ -81,3 +81,42 @@ def matvec(M: FloatArray, v: FloatArray) -> FloatArray:
             acc += M[:, i, j] * v[..., j]
         out[..., i] = acc
     return out
+
+
+def inverse(X: FloatArray) -> FloatArray:
+    """Inverses of a stack of square ``X (K, n, n)``; by cofactors for ``n ≤ 3``.
+
+    For well-conditioned matrices (the uses here: definite Hessians on a sphere's tangent space);
+    cofactors lose about as much to rounding as LU does, not better.
+    """
+    n = X.shape[-1]
+    if n > 3:
+        return np.asarray(np.linalg.inv(X), dtype=np.float64)
+    out = np.empty_like(X, dtype=np.float64)
+    if n == 1:
+        out[:, 0, 0] = 1.0 / X[:, 0, 0]
+        return out
+    if n == 2:
+        out[:, 0, 0], out[:, 1, 1] = X[:, 1, 1], X[:, 0, 0]
+        out[:, 0, 1], out[:, 1, 0] = -X[:, 0, 1], -X[:, 1, 0]
+    else:
+        for i in range(3):
+            for j in range(3):
+                # adj[j, i] = cofactor (i, j): the rows and columns other than i and j, cyclically.
+                r0, r1 = (i + 1) % 3, (i + 2) % 3
+                c0, c1 = (j + 1) % 3, (j + 2) % 3
+                out[:, j, i] = X[:, r0, c0] * X[:, r1, c1] - X[:, r0, c1] * X[:, r1, c0]
+    out /= det(X)[:, None, None]
+    return out
+
+
+def largest_eigenvalue(S: FloatArray) -> FloatArray:
+    """The largest eigenvalue of each symmetric ``S (K, n, n)``; in closed form for ``n ≤ 2``."""
+    n = S.shape[-1]
+    if n == 1:
+        return np.array(S[:, 0, 0], dtype=np.float64)
+    if n == 2:
+        half = 0.5 * (S[:, 0, 0] - S[:, 1, 1])
+        b = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+        return np.asarray(0.5 * (S[:, 0, 0] + S[:, 1, 1]) + np.hypot(half, b), dtype=np.float64)
+    return np.asarray(np.linalg.eigvalsh(S)[:, -1], dtype=np.float64)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .batched import matvec, outer_products
+from .batched import inverse, largest_eigenvalue, matvec, outer_products
 from .ellipsoid import ascend_circle
 from .validation import FloatArray
 
@@ -360,12 +360,12 @@ def signed_distance_hessian(
     K, n = d.shape
     nz = n + n * n
     eye = np.eye(n)
-    y = np.einsum("kab,ka->kb", X, l)  # Xᵀ l
-    r = np.maximum(np.linalg.norm(y, axis=1), 1e-300)
-    Ql = np.einsum("kab,kb->ka", X, y)  # Q l
-    Qbl = np.einsum("kab,kb->ka", Qb, l)
-    s2 = np.sqrt(np.maximum(np.einsum("ka,ka->k", l, Qbl), 1e-300))
-    f = np.einsum("ka,ka->k", l, d) - r - s2
+    y = matvec(np.swapaxes(X, 1, 2), l)  # Xᵀ l
+    r = np.maximum(np.sqrt(np.sum(y * y, axis=1)), 1e-300)
+    Ql = matvec(X, y)  # Q l
+    Qbl = matvec(Qb, l)
+    s2 = np.sqrt(np.maximum(np.sum(l * Qbl, axis=1), 1e-300))
+    f = np.sum(l * d, axis=1) - r - s2
     Q = outer_products(X)
     hess_ll = (
         Ql[:, :, None] * Ql[:, None, :] / (r**3)[:, None, None]
@@ -381,7 +381,7 @@ def signed_distance_hessian(
         + np.sqrt(np.abs(np.trace(Q, axis1=1, axis2=2)) + np.abs(np.trace(Qb, axis1=1, axis2=2)))
     )
     H_full = H - (scale[:, None, None] * l[:, :, None] * l[:, None, :])
-    top = np.linalg.eigvalsh(H_full)[:, -1]
+    top = largest_eigenvalue(H_full)
     strict = top < -1e-9 * scale
     # ∂(∇_l f)_i / ∂X_ab = −([δ_ia y_b + X_ib l_a] / r − (Q l)_i l_a y_b / r³), in vec order (b major).
     J = np.zeros((K, n, nz))
@@ -396,7 +396,7 @@ def signed_distance_hessian(
     hessian = np.zeros((K, nz, nz))
     hessian[:, n:, n:] = -support_curvature(l, X)
     if np.any(strict):
-        M = np.linalg.inv(H_full[strict])
+        M = inverse(H_full[strict])
         Bs = B[strict]
         hessian[strict] -= np.swapaxes(Bs, 1, 2) @ M @ Bs
     return hessian, strict
@@ -409,9 +409,10 @@ def support_curvature(l: FloatArray, X: FloatArray) -> FloatArray:
     Hessians of (4) and (6) that a Gauss–Newton model keeps.
     """
     K, n = l.shape
-    y = np.einsum("kab,ka->kb", X, l)
-    norm = np.maximum(np.linalg.norm(y, axis=1), 1e-12)
+    y = matvec(np.swapaxes(X, 1, 2), l)
+    norm = np.maximum(np.sqrt(np.sum(y * y, axis=1)), 1e-12)
     yh = y / norm[:, None]
     Aj = np.eye(n)[None] - yh[:, :, None] * yh[:, None, :]
     Bi = l[:, :, None] * l[:, None, :] / norm[:, None, None]
-    return np.asarray(np.einsum("kjl,kim->kjilm", Aj, Bi).reshape(K, n * n, n * n), dtype=np.float64)
+    out = Aj[:, :, None, :, None] * Bi[:, None, :, None, :]  # (k, j, i, l, m) = A_jl B_im
+    return np.asarray(out.reshape(K, n * n, n * n), dtype=np.float64)

@@ -872,18 +872,27 @@ def _derivatives(
         D = np.stack(duals, axis=1)  # (C, nc)
         W = np.stack(weights, axis=1)
         g_state = np.einsum("kc,kcz->kz", D, G)  # (C, nz)
-        # Gauss–Newton Hessian at the check points, plus the kept curvature in the vec-X block.
-        H_state = np.matmul(np.swapaxes(G * W[:, :, None], 1, 2), G)  # (C, nz, nz)
+        # Gauss–Newton Hessian at the check points, plus the kept curvature in the vec-X block:
+        # only at the points that carry a multiplier or a penalty (all curvature is at those), and
+        # only the steps with such a point get stage terms (most of the path is free).
+        live = np.flatnonzero(np.any(W != 0.0, axis=1) | np.any(D != 0.0, axis=1))
+        H_state = np.zeros((C, nz, nz))
+        G_live = G[live]
+        H_live = np.matmul(np.swapaxes(G_live * W[live, :, None], 1, 2), G_live)
         if curved:
-            H_state[:, n:, n:] += curvature
+            H_live[:, n:, n:] += curvature[live]
         if obstacle_hessian is not None:
-            H_state += obstacle_hessian
+            H_live += obstacle_hessian[live]
+        H_state[live] = H_live
         B0 = N * S  # base grid points on the steps; B0 is t1, then the extra points
         # Steps: the check-point state is T_j (z_k, w_k), so the stage terms are Σ_j T_jᵀ g, Σ_j T_jᵀ H T_j.
         T_cat = P.T.reshape(S * nz, ny)
         gy = g_state[:B0].reshape(N, S * nz) @ T_cat
-        HT = np.matmul(H_state[:B0].reshape(N, S, nz, nz), P.T)  # (N, S, nz, ny)
-        Hy = np.matmul(T_cat.T, HT.reshape(N, S * nz, ny))
+        Hy = np.zeros((N, ny, ny))
+        ks = np.unique(live[live < B0] // S)
+        if ks.size:
+            HT = np.matmul(H_state[:B0].reshape(N, S, nz, nz)[ks], P.T)  # (steps, S, nz, ny)
+            Hy[ks] = np.matmul(T_cat.T, HT.reshape(ks.size, S * nz, ny))
         if P.E:
             Te = P.extra_T
             ge = np.einsum("ez,ezy->ey", g_state[B0 + 1 :], Te)
@@ -985,9 +994,12 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
         np.subtract(Qa[nw:, nw:], V, out=V)
         if reg:
             V -= reg * (sol[:, :nz].T @ sol)
-        Vzz = V[:, :nz]
-        Vzz += Vzz.T
-        Vzz *= 0.5
+    # Each step's V_zz update is symmetric in exact arithmetic, so V_zz drifts from symmetry by
+    # rounding only, which the closed loop's congruence carries back without growth where it is
+    # stable; it is made exact once for all steps (symmetrising every step cost two calls a step).
+    Vzz_all = V_all[:, :, :nz]
+    Vzz_all += np.swapaxes(Vzz_all, 1, 2).copy()
+    Vzz_all *= 0.5
     np.negative(S_all, out=S_all)
     Qw_all = Qa_all[:, :nw]
     K = S_all[:, :, :nz]
@@ -1330,7 +1342,7 @@ def _newton_steps(
         Y = np.zeros((N + 1, ny, M + 1))
         Y[:, :nz] = dz
         Y[:N, nz:] = dw
-        Sm = np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])  # J δ for every column
+        Sm = np.matmul(rows.a[:, None, :], Y[rows.stage])[:, 0]  # J δ for every column
         G = -Sm[:, 1:]
         G = 0.5 * (G + G.T)  # J H⁻¹ Jᵀ
         lam_new = _qp_multipliers(G, rows.c + Sm[:, 0], rows.lam)
