@@ -166,8 +166,9 @@ class ConstrainedOptions:
         two replans of a moving obstacle), the old contacts still hold and the solve keeps
         their multipliers (``"kept, shallow contact"``; when the rule was chosen, obstacles
         moved 0.02 and 0.05 into the paths of the bench's four scenarios took 42 iterations in
-        all with them, against 58 from the controls alone). A deep one (an obstacle added onto the path) may change the way round, whose
-        side may have to be chosen as in a cold start: the old multipliers and their stiff
+        all with them, against 58 from the controls alone). A deep one (an obstacle added onto
+        the path) may change the way round, whose side may have to be chosen as in a cold
+        start: the old multipliers and their stiff
         penalties would hold the path to the old contacts (a small obstacle dropped onto the
         paper path: 35 iterations against 11), and it starts from the controls alone
         (``"dropped"``). ``details["warm_multipliers"]`` says which.
