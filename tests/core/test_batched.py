@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from ellipsoid_ros.core import batched
-from ellipsoid_ros.core.constraints import _solve_symmetric
 
 # Shapes on both sides of the loop limit (LOOP_MAX = 4 loops, 5 falls back to numpy).
 SIZES = [1, 2, 3, 4, 5]
@@ -61,15 +60,6 @@ def test_matvec_broadcasts_leading_axes(rng: np.random.Generator, n: int) -> Non
     np.testing.assert_allclose(
         batched.matvec(M, candidates), np.einsum("kij,bkj->bki", M, candidates), rtol=0, atol=1e-13
     )
-
-
-@pytest.mark.parametrize("n", [2, 3, 4])
-def test_symmetric_solve_of_the_sphere_ascent_matches_lu(rng: np.random.Generator, n: int) -> None:
-    H = rng.normal(size=(50, n, n))
-    H = H + np.swapaxes(H, 1, 2) - 3.0 * n * np.eye(n)  # symmetric, mostly well conditioned
-    g = rng.normal(size=(50, n))
-    x = _solve_symmetric(H, g)
-    np.testing.assert_allclose(np.einsum("kij,kj->ki", H, x), g, rtol=0, atol=1e-11)
 
 
 @pytest.mark.parametrize("n", SIZES)

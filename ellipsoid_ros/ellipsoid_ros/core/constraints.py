@@ -161,33 +161,6 @@ def signed_distance_batch(
     return sd, l
 
 
-def _solve_symmetric(H: FloatArray, g: FloatArray) -> FloatArray:
-    """``H⁻¹ g`` for a stack of symmetric ``H (K, n, n)``, ``g (K, n)``; by cofactors for 3 × 3.
-
-    numpy's batched ``solve`` costs about a microsecond a matrix here, the cofactors a tenth of it.
-    (For the Newton steps of :func:`_ascend_sphere`, whose line search and stopping test judge the
-    step, a step as accurate as LU's is not needed.)
-    """
-    if H.shape[-1] != 3:
-        return np.asarray(np.linalg.solve(H, g[..., None])[..., 0], dtype=np.float64)
-    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
-    e, f, i = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
-    A = e * i - f * f
-    B = c * f - b * i
-    C = b * f - c * e
-    E = a * i - c * c
-    F = b * c - a * f
-    I = a * e - b * b
-    det = a * A + b * B + c * C
-    x, y, z = g[:, 0], g[:, 1], g[:, 2]
-    out = np.empty_like(g)
-    out[:, 0] = A * x + B * y + C * z
-    out[:, 1] = B * x + E * y + F * z
-    out[:, 2] = C * x + F * y + I * z
-    out /= det[:, None]
-    return out
-
-
 def _ascend_sphere(
     l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray, scale: FloatArray, max_iter: int, tol: float
 ) -> FloatArray:
@@ -227,7 +200,7 @@ def _ascend_sphere(
             e, V = np.linalg.eigh(H[inside])
             e = np.minimum(e, -1e-8 * sa[inside, None])
             H[inside] = (V * e[:, None, :]) @ np.swapaxes(V, 1, 2)
-        step = -_solve_symmetric(H, g_r)
+        step = -matvec(inverse(H), g_r)  # (cofactors for 3 × 3: numpy's batched solve is slower here)
         step -= np.sum(step * la, axis=1)[:, None] * la
         snorm = np.sqrt(np.sum(step * step, axis=1))
         step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))[:, None]
