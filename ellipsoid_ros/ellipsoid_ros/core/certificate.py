@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batched import apply, gram, outer_products
+from .batched import apply, gram, matvec, outer_products
 from .dynamics import discretize
 from .ellipsoid import signed_distances
 from .errors import EllipsoidError
@@ -215,7 +215,7 @@ def _support_margin(
     obstacle = scenario.obstacles[b]
     centre = obstacle.center_at(points.t[index], scenario.t0)
     along = np.sum(l * (points.q[index] - centre), axis=1)
-    own = np.linalg.norm(np.matmul(l[:, None, :], points.X[index])[:, 0], axis=1)  # ‖Xᵀl‖
+    own = np.linalg.norm(matvec(np.swapaxes(points.X[index], 1, 2), l), axis=1)  # ‖Xᵀl‖
     other = np.sqrt(np.sum((l @ obstacle.configuration) * l, axis=1))
     result: FloatArray = along - own - other
     return result

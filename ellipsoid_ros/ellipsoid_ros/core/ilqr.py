@@ -579,7 +579,6 @@ def _values(
     """Constraint values along ``(z, w)``; ``exact`` marks obstacle pairs that need the exact ``sd``."""
     qc, Xc = _check_states(P, z, w)
     C, n, nb = P.points, P.n, P.nb
-    eye = np.eye(n)
     Qc = outer_products(Xc)
     lam_Q, V = _symmetric_eigen(Qc)
     if nb:
@@ -621,7 +620,6 @@ def _values(
         # In σ itself: the gradient −v vᵀ X / σmin keeps unit size however thin the container gets.
         size_min = P.r_min - sigma[:, 0] + P.margin
     oriented = bool(np.all(det(Xc[1:]) > 0.0)) if C > 1 else True
-    del eye
     u, U = from_vector(w, P.m, P.n)
     c_u = norm_constraint(u, P.mu)[0] + P.margin if "control_u" in P.kinds else np.zeros(P.N)
     c_U = norm_constraint(U, P.nu)[0] + P.margin if "control_U" in P.kinds else np.zeros(P.N)
