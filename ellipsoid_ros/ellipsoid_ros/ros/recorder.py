@@ -2,10 +2,15 @@
 
 Messages are taken serialized (``raw=True``) and written as they came, with the
 receive time as MCAP log time and the source time as publish time, as rosbag2's
-recorder does. A topic is subscribed when it shows up with at least one publisher
-and a type (polled with ``get_topic_names_and_types``), with a QoS that every
-publisher can match: reliable unless a publisher is best effort, transient local
-only when every publisher offers it. The publishers' offered QoS goes into the
+recorder does. rclpy's executor hands over one message per wake-up, which costs far
+more than writing it, so each callback also takes what has queued up behind its
+message (at most ``DRAIN_LIMIT``): a burst, or a rate above what one wake-up per
+message sustains, is written in batches instead of overflowing the queue.
+
+A topic is subscribed when it shows up with at least one publisher and a type
+(polled with ``get_topic_names_and_types``), with a QoS that every publisher can
+match: reliable unless a publisher is best effort, transient local only when every
+publisher offers it. The publishers' offered QoS goes into the
 channel metadata and ``metadata.yaml`` so that replay and ``ros2 bag play`` can
 offer the same.
 
@@ -32,7 +37,19 @@ from ..io.bag import INFINITE_DURATION_NS, BagWriter, QosProfile, TopicInfo
 from .conversions import diagnostic_status
 from .node_support import TOPIC_QOS, Parameters, ParameterSpec, at_least, greater_than, qos_for, run_node
 
-__all__ = ["DEFAULT_TOPICS", "Recorder", "default_output", "main", "offered_profile", "subscription_qos"]
+__all__ = [
+    "DEFAULT_TOPICS",
+    "DRAIN_LIMIT",
+    "Recorder",
+    "default_output",
+    "main",
+    "offered_profile",
+    "subscription_qos",
+]
+
+#: At most this many queued messages of a topic are written per executor callback, so that
+#: a flood on one topic leaves the timers and the other topics their turn.
+DRAIN_LIMIT = 64
 
 #: Every topic of ARCHITECTURE's table, relative to the node's namespace.
 DEFAULT_TOPICS = [name for name in TOPIC_QOS if name != "member_goal"]
@@ -119,8 +136,8 @@ SPECS = [
 class Recorder(Node):
     """Records topics (serialized, as they arrive) into a rosbag2 folder."""
 
-    def __init__(self) -> None:
-        super().__init__("ellipsoid_recorder")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("ellipsoid_recorder", **kwargs)
         self.params = Parameters(self, SPECS)
         output = self.params["output"] or default_output()
         self._wanted = {self.resolve_topic_name(name) for name in self.params["topics"]}
@@ -178,13 +195,26 @@ class Recorder(Node):
             return
         qos = subscription_qos(offered, int(self.params["queue_depth"]))
 
-        def on_message(data: bytes, info: Any, topic_name: str = name) -> None:
+        def write(data: bytes, info: Any) -> None:
             received = int(info.get("received_timestamp", 0)) or time.time_ns()
             sent = int(info.get("source_timestamp", 0)) or received
-            self.bag.write(topic_name, data, received, sent)
+            self.bag.write(name, data, received, sent)
             self.received += 1
 
-        self._recorded[name] = self.create_subscription(msg_class, name, on_message, qos, raw=True)
+        def on_message(data: bytes, info: Any) -> None:
+            write(data, info)
+            # The executor hands over one message per wake-up, at many times the cost of
+            # writing it; what has queued up meanwhile is taken here, as the executor would.
+            handle = subscription.handle
+            for _ in range(DRAIN_LIMIT):
+                with handle:
+                    taken = handle.take_message(msg_class, True)
+                if taken is None:
+                    break
+                write(*taken)
+
+        subscription = self.create_subscription(msg_class, name, on_message, qos, raw=True)
+        self._recorded[name] = subscription
         self.get_logger().info(
             f"recording {name} [{type_name}] ({qos.reliability.short_key}, {qos.durability.short_key}, "
             f"{len(publishers)} publisher(s))"
