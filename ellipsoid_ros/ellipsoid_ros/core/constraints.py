@@ -175,10 +175,14 @@ def _ascend_sphere(
     eye = np.eye(n)
     active = np.arange(d.shape[0])
     la, da, Qa, Qba, sa = l, d, Q, Qb, scale
+    # The support terms at ``la``: those of the accepted trial points of the last line search.
+    pieces: tuple[FloatArray, ...] | None = None
     for _ in range(max_iter):
         if active.size == 0:
             break
-        f, Ql, Qbl, s1, s2, grad = _support_terms(la, da, Qa, Qba)
+        if pieces is None:
+            pieces = _support_terms(la, da, Qa, Qba)
+        f, Ql, Qbl, s1, s2, grad = pieces
         g_r = grad - f[:, None] * la
         keep = ~(np.sqrt(np.sum(g_r * g_r, axis=1)) <= tol * sa)  # (NaN rows run on, as before)
         if not keep.all():
@@ -206,20 +210,31 @@ def _ascend_sphere(
         step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))[:, None]
         t = np.ones(active.size)
         accepted = np.zeros(active.size, dtype=bool)
-        new_l = la.copy()
+        new_l = la
+        new_pieces: tuple[FloatArray, ...] | None = None
         for _ in range(40):
             trial = la + t[:, None] * step
             trial /= np.sqrt(np.sum(trial * trial, axis=1))[:, None]
-            f_trial = _support_terms(trial, da, Qa, Qba)[0]
-            good = ~accepted & (f_trial >= f - 1e-15 * sa)
+            trial_pieces = _support_terms(trial, da, Qa, Qba)
+            good = ~accepted & (trial_pieces[0] >= f - 1e-15 * sa)
+            if new_pieces is None:
+                if good.all():  # every row took its step at once (the usual case)
+                    new_l, new_pieces, accepted = trial, trial_pieces, good
+                    break
+                new_l = la.copy()
+                new_pieces = tuple(np.empty_like(x) for x in trial_pieces)
             new_l[good] = trial[good]
+            for kept, tried in zip(new_pieces, trial_pieces, strict=True):
+                kept[good] = tried[good]
             accepted |= good
             if accepted.all():
                 break
             t = np.where(accepted, t, 0.5 * t)
         l[active] = new_l
-        la = new_l
+        la, pieces = new_l, new_pieces
         if not accepted.all():
+            if not accepted.any():
+                break
             active, la, da, Qa, Qba, sa = (
                 active[accepted],
                 la[accepted],
@@ -228,6 +243,8 @@ def _ascend_sphere(
                 Qba[accepted],
                 sa[accepted],
             )
+            assert pieces is not None
+            pieces = tuple(x[accepted] for x in pieces)
     return l
 
 
