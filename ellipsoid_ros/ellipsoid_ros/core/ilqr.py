@@ -488,8 +488,19 @@ class _Values:
     qc: FloatArray  # (C, n) check-point states
     Xc: FloatArray  # (C, n, n)
     sigma: FloatArray  # (C, n) singular values of X (ascending), sqrt of the eigenvalues of Q
-    V: FloatArray  # (C, n, n) eigenvectors of Q (left singular vectors of X)
     oriented: bool  # det X > 0 at every check point (the shape factor never degenerates)
+    #: Eigenvectors of ``Q`` (left singular vectors of ``X``), ``(C, n, n)``: given in 2-D (closed
+    #: form), else computed by :attr:`V` when first asked (line searches never ask).
+    eigenvectors: FloatArray | None = None
+    Qc: FloatArray | None = None  # (C, n, n) X Xᵀ at the check points
+
+    @property
+    def V(self) -> FloatArray:
+        """``(C, n, n)`` eigenvectors of ``Q`` (ascending eigenvalues, as ``np.linalg.eigh``)."""
+        if self.eigenvectors is None:
+            assert self.Qc is not None
+            self.eigenvectors = _symmetric_eigen(self.Qc)[1]
+        return self.eigenvectors
 
     def violations(self, P: _Problem) -> dict[str, float]:
         return {
@@ -579,8 +590,11 @@ def _values(
     """Constraint values along ``(z, w)``; ``exact`` marks obstacle pairs that need the exact ``sd``."""
     qc, Xc = _check_states(P, z, w)
     C, n, nb = P.points, P.n, P.nb
-    Qc = outer_products(Xc)
-    lam_Q, V = _symmetric_eigen(Qc)
+    Qc = outer_products(Xc)  # symmetric to the last bit
+    if n == 2:
+        lam_Q, V = _symmetric_eigen(Qc)
+    else:
+        lam_Q, V = np.asarray(np.linalg.eigvalsh(Qc), dtype=np.float64), None
     if nb:
         # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
         # margin and carry no multiplier. The bound is the support function's value at the
@@ -641,8 +655,9 @@ def _values(
         qc=qc,
         Xc=Xc,
         sigma=sigma,
-        V=V,
         oriented=oriented,
+        eigenvectors=V,
+        Qc=Qc,
     )
 
 
