@@ -17,7 +17,7 @@ import pytest
 from ellipsoid_ros.core import ilqr
 from ellipsoid_ros.core.constraints import to_vector
 from ellipsoid_ros.core.errors import ScenarioError
-from ellipsoid_ros.core.scenario import Scenario, load_scenario
+from ellipsoid_ros.core.scenario import Obstacle, Scenario, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 
@@ -302,3 +302,64 @@ def test_closed_form_symmetric_eigen_agrees_with_lapack() -> None:
     Y = rng.normal(size=(20, 3, 3))  # other sizes go to LAPACK
     lam3, _ = ilqr._symmetric_eigen(Y @ np.swapaxes(Y, 1, 2))
     assert np.allclose(lam3, np.linalg.eigvalsh(Y @ np.swapaxes(Y, 1, 2)))
+
+
+def test_a_rejected_newton_step_is_also_corrected_on_the_rows_it_breaks() -> None:
+    """A 3-D container held at ``r_min`` past an added ball (the bench's 3-D case and its
+    "obstacle added" perturbation): hundreds of near-parallel ``size_min`` rows, of which the
+    QP keeps few. The correction of only those left the full steps rejected (step fractions
+    0.25 and 0.125 for ten passes, 31 iterations); with the rows the trial point breaks, 21."""
+    sc = scenario("example_3d")
+    ball = Obstacle(
+        center=np.array([0.8139602149066834, 0.6860397850933169, 0.5]),
+        configuration=0.15**2 * np.eye(3),
+        velocity=np.zeros(3),
+        gamma=0.0,
+        name="added",
+    )
+    result = ilqr.solve_constrained(sc.replace(obstacles=(*sc.obstacles, ball)))
+    assert result.certificate.certified, result.certificate.failures
+    assert result.iterations <= 25, result.iterations
+
+
+def test_the_wide_correction_also_zeroes_the_broken_rows_the_qp_left_out() -> None:
+    sc = scenario("paper_obstacle", steps=40)  # three contact points carry multipliers
+    result = ilqr.solve_constrained(sc, certify_result=False)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    w = to_vector(result.trajectory.u, result.trajectory.U)
+    z = ilqr._simulate(P, w)
+    mult = ilqr._Multipliers.zeros(P, 10.0)
+    mult.obstacle = np.asarray(result.details["multipliers"]["obstacle"], dtype=float)[: P.C]
+    values = ilqr._values(P, z, w, None, mult.obstacle > 0)
+    rows = ilqr._active_rows(P, z, w, values, mult)
+    _, bw = ilqr._newton_model(P, z, w, values, mult)
+    assert bw is not None
+    M = rows.c.size
+    Rz = np.zeros((P.N + 1, P.nz, M + 1))
+    Rw = np.zeros((P.N, P.nw, M + 1))
+    cols = np.arange(1, M + 1)
+    Rz[rows.stage, :, cols] = rows.a[:, : P.nz]
+    inner = rows.stage < P.N
+    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, P.nz :]
+    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
+    Y = np.zeros((P.N + 1, P.nz + P.nw, M + 1))
+    Y[:, : P.nz] = dz
+    Y[: P.N, P.nz :] = dw
+    G = -np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])[:, 1:]
+    G = 0.5 * (G + G.T)
+    lam = rows.lam.copy()
+    assert np.count_nonzero(lam > 0) >= 2
+    lam[np.flatnonzero(lam > 0)[0]] = 0.0  # one row the QP left out
+    trial = dataclasses.replace(values, obstacle=values.obstacle + 0.01)  # every row broken
+    c_trial = rows.c + 0.01
+    for wide, chosen in ((False, lam > 0.0), (True, (lam > 0.0) | (c_trial > 0.0))):
+        correction = ilqr._second_order_correction(P, rows, lam, G, dz, dw, trial, wide)
+        assert correction is not None
+        Yc = np.zeros((P.N + 1, P.nz + P.nw))
+        Yc[:, : P.nz], Yc[: P.N, P.nz :] = correction
+        J_delta = np.einsum("iy,iy->i", rows.a, Yc[rows.stage])
+        y = np.linalg.lstsq(G[np.ix_(chosen, chosen)], c_trial[chosen], rcond=1e-10)[0]
+        assert np.allclose(J_delta[chosen], -G[np.ix_(chosen, chosen)] @ y, atol=1e-9), wide
+    # wide adds nothing when the trial point breaks no row beyond the QP's: no second attempt
+    kept = dataclasses.replace(values, obstacle=np.where(mult.obstacle > 0, values.obstacle + 0.01, -1.0))
+    assert ilqr._second_order_correction(P, rows, rows.lam, G, dz, dw, kept, True) is None

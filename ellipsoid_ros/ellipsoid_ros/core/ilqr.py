@@ -1264,20 +1264,29 @@ def _second_order_correction(
     dz: FloatArray,
     dw: FloatArray,
     trial: _Values,
+    wide: bool = False,
 ) -> tuple[FloatArray, FloatArray] | None:
     """The second-order correction of a Newton step whose trial point is ``trial`` (see the caller).
 
     ``G = J H⁻¹ Jᵀ`` and the responses ``dz, dw`` (columns ``1:`` are ``−H⁻¹ Jᵀ``) are the
-    step's; the correction uses the rows the QP keeps active (``lam > 0``), in least squares
-    since neighbouring rows of one contact are nearly parallel. ``None`` without such rows.
+    step's; the correction uses the rows the QP keeps active (``lam > 0``), and with ``wide``
+    also those the trial point violates, in least squares since neighbouring rows of one
+    contact are nearly parallel. ``None`` without such rows (with ``wide``: without rows
+    beyond the QP's).
     """
-    active = np.flatnonzero(lam > 0.0)
-    if active.size == 0:
-        return None
     c_trial = np.empty(rows.c.size)
     for i, (kind, first, index) in enumerate(rows.blocks):
         last = rows.blocks[i + 1][1] if i + 1 < len(rows.blocks) else rows.c.size
         c_trial[first:last] = np.atleast_1d(np.asarray(getattr(trial, kind), dtype=np.float64)[index])
+    chosen = lam > 0.0
+    if wide:
+        broken = (c_trial > 0.0) & ~chosen
+        if not np.any(broken):
+            return None  # the same rows as without ``wide``
+        chosen |= broken
+    active = np.flatnonzero(chosen)
+    if active.size == 0:
+        return None
     if not np.all(np.isfinite(c_trial[active])):
         return None
     y = np.linalg.lstsq(G[np.ix_(active, active)], c_trial[active], rcond=1e-10)[0]
@@ -1317,7 +1326,11 @@ def _newton_steps(
     multiplier; simple decrease). A full step that is rejected gets a second-order correction
     (:func:`_second_order_correction`: the curvature of the active constraints along the step,
     which the linearisation misses, can raise the merit even next to the solution, the Maratos
-    effect); if that is rejected too, the step is halved up to three times. The multipliers
+    effect), and if that is rejected, one that also corrects every row the trial point
+    violates (the QP keeps few of many near-parallel rows of a long contact, and the others'
+    curvature can break them: a 3-D container held at ``r_min`` past an added obstacle took
+    31 iterations without it, 21 with it); if both are rejected, the step is halved up to
+    three times. The multipliers
     become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
     augmented-Lagrangian loop that follows still decides convergence. Above
     ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
@@ -1384,14 +1397,20 @@ def _newton_steps(
                 # Second-order correction (Nocedal & Wright §18.3): the full step rejected, the
                 # active rows' curvature is corrected by the least-norm step that zeroes their
                 # values at the trial point, J_A δ_c = −c_A(y + δ), δ_c = −H⁻¹J_Aᵀ G_AA⁻¹ c_A(y + δ).
-                correction = _second_order_correction(P, rows, lam_new, G, dz, dw, v_t)
-                if correction is not None:
-                    z_c, w_c = z_t + correction[0], w_t + correction[1]
-                    v_c = _values(P, z_c, w_c, v_t.obstacle_l, exact_pairs)
-                    if v_c.oriented and v_c.cost + pi * _total_violation(P, v_c) < phi:
-                        z_t, w_t, v_t = z_c, w_c, v_c
-                        accepted = True
-                        break
+                # If it is rejected too, once more with every row the trial point violates (the
+                # QP keeps few of many near-parallel rows of one contact, and curvature the
+                # linearisation misses can break the others by more than the step moved them).
+                for wide in (False, True):
+                    correction = _second_order_correction(P, rows, lam_new, G, dz, dw, v_t, wide)
+                    if correction is not None:
+                        z_c, w_c = z_t + correction[0], w_t + correction[1]
+                        v_c = _values(P, z_c, w_c, v_t.obstacle_l, exact_pairs)
+                        if v_c.oriented and v_c.cost + pi * _total_violation(P, v_c) < phi:
+                            z_t, w_t, v_t = z_c, w_c, v_c
+                            accepted = True
+                            break
+                if accepted:
+                    break
             alpha *= 0.5
         if not accepted:
             break
