@@ -118,17 +118,17 @@ def test_qp_multipliers_are_those_of_the_step_quadratic_program() -> None:
         assert np.allclose(mu, brute_force_qp(H, g0, J, c), atol=1e-7)
 
 
-def test_second_order_correction_zeroes_the_active_rows_to_first_order() -> None:
-    """``J_A δ_c = −c_A(trial)`` on the rows the QP keeps active, with ``J δ_c`` formed from the rows'
-    own gradients at their stages (not from ``G``), so the responses' sign and layout are checked."""
-    sc = scenario("paper_obstacle", steps=12)
+def correction_inputs(
+    steps: int,
+) -> tuple[ilqr._Problem, ilqr._Rows, ilqr._Values, np.ndarray, np.ndarray, np.ndarray]:
+    """The paper case's solution with its clearance multipliers: the rows, values, ``G`` and responses."""
+    sc = scenario("paper_obstacle", steps=steps)
     result = ilqr.solve_constrained(sc, certify_result=False)
     P = ilqr._problem(sc, ilqr.ConstrainedOptions())
     w = to_vector(result.trajectory.u, result.trajectory.U)
     z = ilqr._simulate(P, w)
     mult = ilqr._Multipliers.zeros(P, 10.0)
-    obstacle = np.asarray(result.details["multipliers"]["obstacle"], dtype=float)[: P.C]
-    mult.obstacle = obstacle
+    mult.obstacle = np.asarray(result.details["multipliers"]["obstacle"], dtype=float)[: P.C]
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
     rows = ilqr._active_rows(P, z, w, values, mult)
     assert rows.c.size > 0
@@ -142,20 +142,32 @@ def test_second_order_correction_zeroes_the_active_rows_to_first_order() -> None
     inner = rows.stage < P.N
     Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, P.nz :]
     dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
-    Y = np.concatenate([dz[: P.N], dw], axis=1)
-    Y = np.concatenate([Y, np.concatenate([dz[P.N :], np.zeros((1, P.nw, M + 1))], axis=1)])
+    Y = np.zeros((P.N + 1, P.nz + P.nw, M + 1))
+    Y[:, : P.nz] = dz
+    Y[: P.N, P.nz :] = dw
     G = -np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])[:, 1:]
-    G = 0.5 * (G + G.T)
+    return P, rows, values, 0.5 * (G + G.T), dz, dw
+
+
+def correction_change(
+    P: ilqr._Problem, rows: ilqr._Rows, correction: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
+    """``J δ_c`` from the rows' own gradients at their stages (not from ``G``)."""
+    Yc = np.zeros((P.N + 1, P.nz + P.nw))
+    Yc[:, : P.nz], Yc[: P.N, P.nz :] = correction
+    return np.asarray(np.einsum("iy,iy->i", rows.a, Yc[rows.stage]))
+
+
+def test_second_order_correction_zeroes_the_active_rows_to_first_order() -> None:
+    """``J_A δ_c = −c_A(trial)`` on the rows the QP keeps active, with ``J δ_c`` formed from the rows'
+    own gradients at their stages (not from ``G``), so the responses' sign and layout are checked."""
+    P, rows, values, G, dz, dw = correction_inputs(12)
     lam = rows.lam.copy()
     # A trial point whose clearances all came out 0.01 short (the curvature the step missed).
     trial = dataclasses.replace(values, obstacle=values.obstacle + 0.01)
     correction = ilqr._second_order_correction(P, rows, lam, G, dz, dw, trial)
     assert correction is not None
-    cz, cw = correction
-    Yc = np.zeros((P.N + 1, P.nz + P.nw))
-    Yc[:, : P.nz] = cz
-    Yc[: P.N, P.nz :] = cw
-    J_delta = np.einsum("iy,iy->i", rows.a, Yc[rows.stage])
+    J_delta = correction_change(P, rows, correction)
     active = lam > 0.0
     c_trial = rows.c + 0.01
     y = np.linalg.lstsq(G[np.ix_(active, active)], c_trial[active], rcond=1e-10)[0]
@@ -323,30 +335,7 @@ def test_a_rejected_newton_step_is_also_corrected_on_the_rows_it_breaks() -> Non
 
 
 def test_the_wide_correction_also_zeroes_the_broken_rows_the_qp_left_out() -> None:
-    sc = scenario("paper_obstacle", steps=40)  # three contact points carry multipliers
-    result = ilqr.solve_constrained(sc, certify_result=False)
-    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
-    w = to_vector(result.trajectory.u, result.trajectory.U)
-    z = ilqr._simulate(P, w)
-    mult = ilqr._Multipliers.zeros(P, 10.0)
-    mult.obstacle = np.asarray(result.details["multipliers"]["obstacle"], dtype=float)[: P.C]
-    values = ilqr._values(P, z, w, None, mult.obstacle > 0)
-    rows = ilqr._active_rows(P, z, w, values, mult)
-    _, bw = ilqr._newton_model(P, z, w, values, mult)
-    assert bw is not None
-    M = rows.c.size
-    Rz = np.zeros((P.N + 1, P.nz, M + 1))
-    Rw = np.zeros((P.N, P.nw, M + 1))
-    cols = np.arange(1, M + 1)
-    Rz[rows.stage, :, cols] = rows.a[:, : P.nz]
-    inner = rows.stage < P.N
-    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, P.nz :]
-    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
-    Y = np.zeros((P.N + 1, P.nz + P.nw, M + 1))
-    Y[:, : P.nz] = dz
-    Y[: P.N, P.nz :] = dw
-    G = -np.einsum("iy,iyc->ic", rows.a, Y[rows.stage])[:, 1:]
-    G = 0.5 * (G + G.T)
+    P, rows, values, G, dz, dw = correction_inputs(40)  # three contact points carry multipliers
     lam = rows.lam.copy()
     assert np.count_nonzero(lam > 0) >= 2
     lam[np.flatnonzero(lam > 0)[0]] = 0.0  # one row the QP left out
@@ -355,11 +344,15 @@ def test_the_wide_correction_also_zeroes_the_broken_rows_the_qp_left_out() -> No
     for wide, chosen in ((False, lam > 0.0), (True, (lam > 0.0) | (c_trial > 0.0))):
         correction = ilqr._second_order_correction(P, rows, lam, G, dz, dw, trial, wide)
         assert correction is not None
-        Yc = np.zeros((P.N + 1, P.nz + P.nw))
-        Yc[:, : P.nz], Yc[: P.N, P.nz :] = correction
-        J_delta = np.einsum("iy,iy->i", rows.a, Yc[rows.stage])
+        J_delta = correction_change(P, rows, correction)
         y = np.linalg.lstsq(G[np.ix_(chosen, chosen)], c_trial[chosen], rcond=1e-10)[0]
         assert np.allclose(J_delta[chosen], -G[np.ix_(chosen, chosen)] @ y, atol=1e-9), wide
     # wide adds nothing when the trial point breaks no row beyond the QP's: no second attempt
-    kept = dataclasses.replace(values, obstacle=np.where(mult.obstacle > 0, values.obstacle + 0.01, -1.0))
+    assert [kind for kind, _, _ in rows.blocks] == ["obstacle"]
+    ci, bi = rows.blocks[0][2]
+    held = rows.lam > 0.0
+    only_held = np.full_like(values.obstacle, -1.0)
+    only_held[ci[held], bi[held]] = 0.01
+    kept = dataclasses.replace(values, obstacle=only_held)
     assert ilqr._second_order_correction(P, rows, rows.lam, G, dz, dw, kept, True) is None
+    assert ilqr._second_order_correction(P, rows, rows.lam, G, dz, dw, kept, False) is not None
