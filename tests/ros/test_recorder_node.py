@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
@@ -25,9 +26,11 @@ def numbered(i: int) -> PoseWithCovarianceStamped:
     return msg
 
 
-def spin_until(executor: SingleThreadedExecutor, condition: object, what: str, timeout: float = 20.0) -> None:
+def spin_until(
+    executor: SingleThreadedExecutor, condition: Callable[[], bool], what: str, timeout: float = 20.0
+) -> None:
     deadline = time.monotonic() + timeout
-    while not condition():  # type: ignore[operator]
+    while not condition():
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         executor.spin_once(timeout_sec=0.05)
 
