@@ -890,7 +890,10 @@ def ascend_circle(
             if accepted.all():
                 break
             t = np.where(accepted, t, 0.5 * t)
-        active = active[accepted]
+        # A row whose accepted angle is the old one to the last bit would repeat this iteration
+        # exactly until max_iter (a step below rounding of θ: its gradient test sits below the
+        # rounding of f', as for a container squashed to a segment), so it stops here as it is.
+        active = active[accepted & (theta[active] != th)]
     return f_all, np.stack([np.cos(theta), np.sin(theta)], axis=1)
 
 
