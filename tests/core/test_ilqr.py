@@ -13,6 +13,7 @@ import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
+from ellipsoid_ros.core import ilqr
 from ellipsoid_ros.core.constraints import to_vector
 from ellipsoid_ros.core.dynamics import discretize
 from ellipsoid_ros.core.ellipsoid import signed_distances
@@ -203,6 +204,43 @@ def test_three_dimensions_with_a_rectangular_B() -> None:
     result = solve_constrained(sc)
     assert_safe(sc, result)
     assert result.trajectory.u.shape == (100, 2) and result.trajectory.U.shape == (100, 2, 3)
+
+
+def constrained_3d_with_a_ball_beside_the_path() -> Scenario:
+    """``constrained_3d`` with a ball of radius 0.15 beside the straight path (the bench's added obstacle).
+
+    Feasible (a warm start from the solution without the ball certifies it), but the cold start's
+    tie-break sends the path to the side where the container, held at ``r_min``, stalls.
+    """
+    base = scenario("constrained_3d")
+    ball = Obstacle(
+        center=np.array([0.8077350269189627, 0.6922649730810373, 0.75]),
+        configuration=0.0225 * np.eye(3),
+        velocity=np.zeros(3),
+        gamma=0.0,
+        name="added",
+    )
+    return base.replace(obstacles=(*base.obstacles, ball))
+
+
+def test_the_other_side_of_the_tie_break_is_the_mirror_nudge() -> None:
+    sc = constrained_3d_with_a_ball_beside_the_path()
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    w = ilqr._unconstrained_controls(P)
+    chosen = ilqr._break_symmetry(P, w)
+    other = ilqr._break_symmetry(P, w, other_side=True)
+    assert np.abs(chosen - w).max() > 1e-3  # the unconstrained path runs into an obstacle: nudged
+    assert np.allclose(other - w, -(chosen - w), rtol=0.0, atol=1e-12)
+
+
+def test_a_cold_start_stalled_on_the_chosen_side_is_solved_from_the_other() -> None:
+    sc = constrained_3d_with_a_ball_beside_the_path()
+    result = solve_constrained(sc)
+    # The chosen side stalled with and without the target set (two attempts), the other certified.
+    assert result.details["nudge"] == "other side"
+    assert result.details["other_side_after"] > 0
+    assert result.details["target_enforced"]
+    assert_safe(sc, result)
 
 
 def random_scenario(

@@ -1683,9 +1683,11 @@ def solve_constrained(
         ``"none"`` when the warm start had none or ``warm_multipliers=False``; ``"not used"``),
         ``"substeps"``, ``"margin"``, ``"target_enforced"``, ``"extra_check_points"``,
         ``"history"`` (one entry per outer iteration, with its violation and complementarity),
-        ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` (iterations of
-        an attempt given up for the next one) and, when the target set could not be met and the
-        plan without it is returned, ``"first_attempt"``.
+        ``"nudge"`` (``"none"``, ``"chosen side"`` or ``"other side"``: whether a cold start's
+        initial guess was nudged off an obstacle, and to which side, see Notes),
+        ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` /
+        ``"other_side_after"`` (iterations of an attempt given up for the next one) and, when the
+        target set could not be met and the plan without it is returned, ``"first_attempt"``.
         ``"multipliers"`` maps each constraint kind of :data:`KINDS` present to its
         multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
         ``(points,)``, ``control_u``/``control_U`` ``(N,)``, targets scalars), with
@@ -1696,7 +1698,11 @@ def solve_constrained(
     -----
     When the target set cannot be met together with (3)–(6), the solve is repeated with the
     target only in the cost; if that plan meets (3)–(6) it is returned (not certified, since
-    the target is missed) and the message says the target set was not reachable.
+    the target is missed) and the message says the target set was not reachable. If that fails
+    too and the cold start had been nudged to one side of an obstacle, the solve starts once
+    more from the unconstrained optimum nudged to the other side (a side can be a dead end:
+    ``constrained_3d.yaml`` with a ball added beside the path stalls on the chosen side, with
+    the container held at ``r_min``, and is certified on the other).
 
     Raises
     ------
@@ -1746,10 +1752,22 @@ def solve_constrained(
     # and say that the target set is what could not be met.
     safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None)
     if not safe.converged:
-        return dataclasses.replace(
+        failed = dataclasses.replace(
             result,
             iterations=result.iterations + safe.iterations,
             solve_time_s=result.solve_time_s + safe.solve_time_s,
+        )
+        if result.details["nudge"] != "chosen side":
+            return failed
+        # Stalled on the side the tie-break chose, with and without the target set (as when the
+        # container cannot squeeze past on that side within r_min): the other side, from the start.
+        other = _solve(scenario, opts, None, initial_controls, other_side=True)
+        if other.converged or other.certificate.certified:
+            return _combined(other, failed, "other_side_after")
+        return dataclasses.replace(
+            failed,
+            iterations=failed.iterations + other.iterations,
+            solve_time_s=failed.solve_time_s + other.solve_time_s,
         )
     worst = max(result.details["max_violation_solver"].items(), key=lambda kv: kv[1], default=("", 0.0))
     details = dict(safe.details)
@@ -1799,10 +1817,12 @@ def _solve(
     warm_start: SolveResult | None,
     initial_controls: tuple[FloatArray, FloatArray] | None,
     kept_multiplier_budget: int | None = None,
+    other_side: bool = False,
 ) -> SolveResult:
     """One AL-iLQR solve with fixed options (see :func:`solve_constrained`).
 
-    ``kept_multiplier_budget`` caps the iterations when a warm start's multipliers are taken over.
+    ``kept_multiplier_budget`` caps the iterations when a warm start's multipliers are taken over;
+    ``other_side`` nudges a cold start's initial guess to the other side (:func:`_break_symmetry`).
     """
     start = time.perf_counter()
     P = _problem(scenario, opts)
@@ -1812,6 +1832,7 @@ def _solve(
     accept = max(0.9 * P.margin, 0.5 * tol)
 
     mult: _Multipliers | None = None
+    nudge = "none"
     if warm_start is not None:
         w = _warm_controls(P, warm_start)
         mult = _warm_multipliers(P, warm_start, opts) if opts.warm_multipliers else None
@@ -1820,7 +1841,10 @@ def _solve(
         U0 = np.asarray(initial_controls[1], dtype=np.float64).reshape(P.N, P.m, P.n)
         w = to_vector(u0, U0)
     else:
-        w = _break_symmetry(P, _unconstrained_controls(P))
+        unconstrained = _unconstrained_controls(P)
+        w = _break_symmetry(P, unconstrained, other_side)
+        if w is not unconstrained:
+            nudge = "other side" if other_side else "chosen side"
     warm_multipliers = "not used" if warm_start is None else "kept" if mult is not None else "none"
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
@@ -2028,6 +2052,7 @@ def _solve(
         P, opts, z, w, values, mult, final_bw, converged, iterations, outer, history, elapsed, warm_start
     )
     result.details["warm_multipliers"] = warm_multipliers
+    result.details["nudge"] = nudge
     return result
 
 
@@ -2047,7 +2072,7 @@ def _hessian_scale(der: _Derivatives) -> float:
     return float(np.max(np.abs(der.lww[:, np.arange(der.lww.shape[1]), np.arange(der.lww.shape[1])])))
 
 
-def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
+def _break_symmetry(P: _Problem, w: FloatArray, other_side: bool = False) -> FloatArray:
     """Nudge an initial guess that runs into an obstacle sideways by about 1 % of the length scale.
 
     Of the two sides, the nudge goes to the one where the nudged path penetrates the obstacles
@@ -2061,6 +2086,8 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     side. A small lateral bump of the path (orthogonal to the overall displacement, the same
     every time) breaks the tie; the first iLQR step removes it wherever no constraint is active.
 
+    ``other_side``: the nudge to the side the rule does not choose (the second cold attempt of
+    :func:`solve_constrained`, after the chosen side stalled).
     """
     if not P.nb:
         return w
@@ -2085,17 +2112,16 @@ def _break_symmetry(P: _Problem, w: FloatArray) -> FloatArray:
     sign = np.where(np.arange(P.N) < P.N // 2, 1.0, -1.0)
     bump = np.zeros_like(w)
     bump[:, :m] = sign[:, None] * u_side[None, :]
-    if P.nb == 1:
-        return w + bump
-    # Of the two sides, the one with less total penetration (away from the other obstacles when the
-    # path runs through the middle of one); the rule above decides a tie.
-    totals = []
-    for candidate in (w + bump, w - bump):
-        v = _values(P, _simulate(P, candidate), candidate, values.obstacle_l)
-        totals.append(float(np.sum(np.maximum(v.obstacle[1:], 0.0))))
-    if totals[1] < totals[0] - 1e-9 * (1.0 + totals[0]):
-        return w - bump
-    return w + bump
+    if P.nb > 1:
+        # Of the two sides, the one with less total penetration (away from the other obstacles when
+        # the path runs through the middle of one); the rule above decides a tie.
+        totals = []
+        for candidate in (w + bump, w - bump):
+            v = _values(P, _simulate(P, candidate), candidate, values.obstacle_l)
+            totals.append(float(np.sum(np.maximum(v.obstacle[1:], 0.0))))
+        if totals[1] < totals[0] - 1e-9 * (1.0 + totals[0]):
+            bump = -bump
+    return w - bump if other_side else w + bump
 
 
 def _unconstrained_controls(P: _Problem) -> FloatArray:
