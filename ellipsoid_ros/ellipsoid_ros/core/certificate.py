@@ -211,12 +211,15 @@ def _evaluate(
 def _support_margin(
     scenario: Scenario, points: _Points, index: np.ndarray, l: FloatArray, b: int
 ) -> FloatArray:
-    """``f(l, t) = ⟨l, q − q_b(t)⟩ − ‖Xᵀl‖ − sqrt(lᵀ Q_b l)`` at the given points (rows of ``l``)."""
+    """``f(l, t) = ⟨l, q − q_b(t)⟩ − ‖Xᵀl‖ − sqrt(lᵀ Q_b l)`` at the given points.
+
+    ``l (..., K, n)``: one or more directions for each of the ``K`` points of ``index``.
+    """
     obstacle = scenario.obstacles[b]
     centre = obstacle.center_at(points.t[index], scenario.t0)
-    along = np.sum(l * (points.q[index] - centre), axis=1)
-    own = np.linalg.norm(matvec(np.swapaxes(points.X[index], 1, 2), l), axis=1)  # ‖Xᵀl‖
-    other = np.sqrt(np.sum((l @ obstacle.configuration) * l, axis=1))
+    along = np.sum(l * (points.q[index] - centre), axis=-1)
+    own = np.linalg.norm(matvec(np.swapaxes(points.X[index], 1, 2), l), axis=-1)  # ‖Xᵀl‖
+    other = np.sqrt(np.sum((l @ obstacle.configuration) * l, axis=-1))
     result: FloatArray = along - own - other
     return result
 
@@ -258,13 +261,12 @@ def _bound_pieces(scenario: Scenario, path: _Path, points: _Points, a: np.ndarra
         mid = la + lb
         norms = np.linalg.norm(mid, axis=1)
         mid = np.where(norms[:, None] > 1e-12, mid / np.maximum(norms, 1e-300)[:, None], la)
-        best = np.full(a.size, -np.inf)
-        for l in (la, lb, mid):
-            low = np.minimum(
-                _support_margin(scenario, points, a, l, o), _support_margin(scenario, points, b, l, o)
-            )
-            best = np.maximum(best, low)
-        bound = best - eps_q - eps_X
+        directions = np.stack([la, lb, mid])  # (3, P, n): the best of the three at both ends
+        low = np.minimum(
+            _support_margin(scenario, points, a, directions, o),
+            _support_margin(scenario, points, b, directions, o),
+        )
+        bound = np.maximum(np.maximum(low[0], low[1]), low[2]) - eps_q - eps_X
         clearance[o] = np.where(np.isnan(bound), -np.inf, bound)
     return _Pieces(a=a, b=b, size_max=size_max, size_min=size_min, clearance=clearance)
 
@@ -407,13 +409,20 @@ def certify(
     h = np.diff(times)
     sigma = fraction * h[step]
     q, X = path.states(step, sigma)
-    points = _evaluate(scenario, path, times[step] + sigma, step, sigma, q, X, None)
-    terminal = _evaluate(
-        scenario, path, times[-1:], np.array([-1]), np.zeros(1), trajectory.q[-1:], trajectory.X[-1:], None
+    # The terminal sample rides along as the last point (step −1: no control, zero rates); the
+    # pieces are between the points of each step, so it is in none of them.
+    points = _evaluate(
+        scenario,
+        path,
+        np.append(times[step] + sigma, times[-1]),
+        np.append(step, -1),
+        np.append(sigma, 0.0),
+        np.concatenate([q, trajectory.q[-1:]]),
+        np.concatenate([X, trajectory.X[-1:]]),
+        None,
     )
     base = np.arange(N * (substeps + 1)).reshape(N, substeps + 1)
     pieces = _bound_pieces(scenario, path, points, base[:, :-1].ravel(), base[:, 1:].ravel())
-    points.extend(terminal)
 
     half = 0.5 * tolerance
     extra = 0

@@ -415,10 +415,14 @@ def _intra_step_maps(P: _Problem, fractions: FloatArray) -> tuple[FloatArray, Fl
     n, m, nz, nw = P.n, P.m, P.nz, P.nw
     sc = P.scenario
     E = fractions.size
-    A_e = np.empty((E, n, n))
-    B_e = np.empty((E, n, m))
-    for i, frac in enumerate(fractions):
-        A_e[i], B_e[i] = _discrete(sc.A, sc.B, frac * P.h)
+    if not np.any(sc.A):  # :func:`_discrete`'s closed form, for all fractions at once
+        A_e = np.broadcast_to(np.eye(n), (E, n, n)).copy()
+        B_e = (fractions * P.h)[:, None, None] * sc.B
+    else:
+        A_e = np.empty((E, n, n))
+        B_e = np.empty((E, n, m))
+        for i, frac in enumerate(fractions):
+            A_e[i], B_e[i] = _discrete(sc.A, sc.B, frac * P.h)
     T = np.zeros((E, nz, nz + nw))
     T[:, :n, :n] = A_e
     T[:, :n, nz : nz + m] = B_e
