@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .batched import inverse, largest_eigenvalue, matvec, outer_products
-from .ellipsoid import ascend_circle
+from .ellipsoid import STALLED_STEP, ascend_circle
 from .validation import FloatArray
 
 BoolArray = NDArray[np.bool_]
@@ -161,20 +161,31 @@ def signed_distance_batch(
     return sd, l
 
 
+#: Consecutive steps of at most :data:`.ellipsoid.STALLED_STEP` after which a row of
+#: :func:`_ascend_sphere` stops.
+_STALLS = 3
+
+
 def _ascend_sphere(
     l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray, scale: FloatArray, max_iter: int, tol: float
 ) -> FloatArray:
     """The maximisers of :func:`signed_distance_batch` for ``n ≥ 3`` from the starting directions ``l``.
 
     Newton on the unit sphere with backtracking; rows drop out when their Riemannian gradient is
-    below ``tol · scale`` or their line search fails. The rows still running are kept as their
-    own compact arrays between iterations (gathering them anew costs more than the step).
+    below ``tol · scale``, their line search fails or :data:`_STALLS` accepted steps in a row
+    have stalled: moved ``l`` by no more than :data:`.ellipsoid.STALLED_STEP`, or raised ``f``
+    by no more than that times ``scale`` (at rounding: a container squashed to a disc or a
+    segment has a Hessian so large that the gradient test sits below the rounding of the
+    gradient, and such a row would run all ``max_iter`` iterations, of up to 40 halvings each).
+    The rows still running are kept as their own compact arrays between iterations (gathering
+    them anew costs more than the step).
     """
     l = l.copy()
     n = d.shape[1]
     eye = np.eye(n)
     active = np.arange(d.shape[0])
     la, da, Qa, Qba, sa = l, d, Q, Qb, scale
+    stalls = np.zeros(active.size, dtype=int)  # consecutive steps of at most STALLED_STEP
     # The support terms at ``la``: those of the accepted trial points of the last line search.
     pieces: tuple[FloatArray, ...] | None = None
     for _ in range(max_iter):
@@ -190,6 +201,7 @@ def _ascend_sphere(
                 break
             active, la, da, Qa, Qba, sa = active[keep], la[keep], da[keep], Qa[keep], Qba[keep], sa[keep]
             f, Ql, Qbl, s1, s2, g_r = f[keep], Ql[keep], Qbl[keep], s1[keep], s2[keep], g_r[keep]
+            stalls = stalls[keep]
         hess = (
             (Ql[:, :, None] * Ql[:, None, :]) / (s1**3)[:, None, None]
             - Qa / s1[:, None, None]
@@ -231,20 +243,27 @@ def _ascend_sphere(
                 break
             t = np.where(accepted, t, 0.5 * t)
         l[active] = new_l
+        assert new_pieces is not None
+        # No move, or no gain beyond rounding: a stalled step (a converging row takes one or two).
+        stalled = np.max(np.abs(new_l - la), axis=1) <= STALLED_STEP
+        stalled |= new_pieces[0] - f <= STALLED_STEP * sa
+        stalls = np.where(stalled, stalls + 1, 0)
+        going = accepted & (stalls < _STALLS)
         la, pieces = new_l, new_pieces
-        if not accepted.all():
-            if not accepted.any():
+        if not going.all():
+            if not going.any():
                 break
-            active, la, da, Qa, Qba, sa = (
-                active[accepted],
-                la[accepted],
-                da[accepted],
-                Qa[accepted],
-                Qba[accepted],
-                sa[accepted],
+            active, la, da, Qa, Qba, sa, stalls = (
+                active[going],
+                la[going],
+                da[going],
+                Qa[going],
+                Qba[going],
+                sa[going],
+                stalls[going],
             )
             assert pieces is not None
-            pieces = tuple(x[accepted] for x in pieces)
+            pieces = tuple(x[going] for x in pieces)
     return l
 
 

@@ -91,6 +91,10 @@ _MAX_ITERATIONS = 60
 _MAX_STEP = 0.6  # radians per Newton step: keeps the retraction well inside a hemisphere
 _ARMIJO = 1e-4
 _ROUNDING = 8.0 * np.finfo(np.float64).eps
+#: An ascent step on the sphere that moves the unit direction by no more than this (largest entry)
+#: has stalled at rounding: :func:`_ascend_batch` stops the row at once, the solver's ascent
+#: (:func:`.constraints.signed_distance_batch`) after a few such steps in a row.
+STALLED_STEP = 8.0 * float(np.finfo(np.float64).eps)
 _TINY = 1e-300  # floor under lᵀQl: a degenerate (positive semidefinite) Q gives finite values
 _GRID_2D = 128
 _GRID_3D = 400
@@ -967,8 +971,10 @@ def _ascend_batch(
             ft, b1, b2, u1, u2 = evaluate(rows[pending], trial)
             ok = ft >= fr[pending] + _ARMIJO * t[pending] * slope[pending] - slack[rows[pending]]
             accepted = rows[pending[ok]]
+            stalled = np.max(np.abs(trial[ok] - lr[pending[ok]]), axis=1) <= STALLED_STEP
             l[accepted], f[accepted] = trial[ok], ft[ok]
             a1[accepted], a2[accepted], s1[accepted], s2[accepted] = b1[ok], b2[ok], u1[ok], u2[ok]
+            active[accepted[stalled]] = False  # no move left but at rounding level
             pending = pending[~ok]
             if pending.size == 0:
                 break
