@@ -246,7 +246,9 @@ def _ascend_sphere(
         assert new_pieces is not None
         # No move, or no gain beyond rounding: a stalled step (a converging row takes one or two).
         stalled = np.max(np.abs(new_l - la), axis=1) <= STALLED_STEP
-        stalled |= new_pieces[0] - f <= STALLED_STEP * sa
+        # (rows that took no step have no new values: they stop anyway)
+        new_f = new_pieces[0] if accepted.all() else np.where(accepted, new_pieces[0], f)
+        stalled |= new_f - f <= STALLED_STEP * sa
         stalls = np.where(stalled, stalls + 1, 0)
         going = accepted & (stalls < _STALLS)
         la, pieces = new_l, new_pieces
