@@ -931,6 +931,8 @@ def _derivatives(
             continue
         rho = mult.rho[kind]
         _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
+        if not np.any(active):
+            continue  # (the duals are zero where inactive: nothing to add)
         g = w[:, sl] / bound
         lw[:, sl] += dual[:, None] * g
         lww[:, sl, sl] += rho * active[:, None, None] * np.einsum("ki,kj->kij", g, g)
