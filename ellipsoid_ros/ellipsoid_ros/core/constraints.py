@@ -161,8 +161,8 @@ def signed_distance_batch(
     return sd, l
 
 
-#: Consecutive steps of at most :data:`.ellipsoid.STALLED_STEP` after which a row of
-#: :func:`_ascend_sphere` stops.
+#: Consecutive stalled steps (no move or no gain beyond :data:`.ellipsoid.STALLED_STEP`) after
+#: which a row of :func:`_ascend_sphere` stops.
 _STALLS = 3
 
 
@@ -185,7 +185,7 @@ def _ascend_sphere(
     eye = np.eye(n)
     active = np.arange(d.shape[0])
     la, da, Qa, Qba, sa = l, d, Q, Qb, scale
-    stalls = np.zeros(active.size, dtype=int)  # consecutive steps of at most STALLED_STEP
+    stalls = np.zeros(active.size, dtype=int)  # consecutive stalled steps of each row
     # The support terms at ``la``: those of the accepted trial points of the last line search.
     pieces: tuple[FloatArray, ...] | None = None
     for _ in range(max_iter):
