@@ -4,9 +4,11 @@ against finite differences in the state ``(q, X)`` (through ``Q = X Xᵀ``), and
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ellipsoid_ros.core import constraints
 from ellipsoid_ros.core.constraints import (
     eigen_constraints,
     from_vector,
@@ -242,3 +244,32 @@ def test_signed_distance_hessian_matches_finite_differences_of_the_signed_distan
             assert np.linalg.eigvalsh(H[0][:n, :n]).min() >= -1e-12
             checked += 1
     assert checked == 6
+
+
+def test_rows_stalled_at_rounding_stop_without_losing_accuracy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Containers squashed to a segment (eigenvalues 1e-9 to 1e-6): the gradient test sits below
+    the rounding of the gradient, so such rows would run every iteration; stopping them after a
+    few stalled steps gives the same signed distances to rounding, with a fraction of the work."""
+    rng = np.random.default_rng(5)
+    K = 400
+    rotations = np.linalg.qr(rng.standard_normal((K, 3, 3)))[0]
+    widths = np.stack([rng.uniform(1e-9, 1e-6, K), rng.uniform(0.01, 0.1, K), rng.uniform(0.01, 0.1, K)], 1)
+    Q = rotations @ (widths[:, :, None] * np.swapaxes(rotations, 1, 2))
+    Qb = np.broadcast_to(0.0225 * np.eye(3), (K, 3, 3)).copy()
+    d = rng.standard_normal((K, 3))
+    d *= rng.uniform(0.05, 0.6, (K, 1)) / np.linalg.norm(d, axis=1, keepdims=True)
+    evaluations = {"count": 0}
+    support_terms = constraints._support_terms
+
+    def counted(*args: np.ndarray) -> tuple[np.ndarray, ...]:
+        evaluations["count"] += 1
+        return support_terms(*args)
+
+    monkeypatch.setattr(constraints, "_support_terms", counted)
+    sd, _ = signed_distance_batch(d, Q, Qb)
+    with_stop = evaluations["count"]
+    monkeypatch.setattr(constraints, "_STALLS", 10**9)  # never stop a stalled row
+    evaluations["count"] = 0
+    sd_all, _ = signed_distance_batch(d, Q, Qb)
+    assert np.max(np.abs(sd - sd_all)) <= 1e-12
+    assert with_stop < 0.5 * evaluations["count"]
