@@ -1758,11 +1758,7 @@ def solve_constrained(
     # and say that the target set is what could not be met.
     safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None)
     if not safe.converged:
-        failed = dataclasses.replace(
-            result,
-            iterations=result.iterations + safe.iterations,
-            solve_time_s=result.solve_time_s + safe.solve_time_s,
-        )
+        failed = _with_work_of(result, safe)
         if result.details["nudge"] != "chosen side":
             return failed
         # Stalled on the side the tie-break chose, with and without the target set (as when the
@@ -1770,11 +1766,7 @@ def solve_constrained(
         other = _solve(scenario, opts, None, initial_controls, other_side=True)
         if other.converged or other.certificate.certified:
             return _combined(other, failed, "other_side_after")
-        return dataclasses.replace(
-            failed,
-            iterations=failed.iterations + other.iterations,
-            solve_time_s=failed.solve_time_s + other.solve_time_s,
-        )
+        return _with_work_of(failed, other)
     worst = max(result.details["max_violation_solver"].items(), key=lambda kv: kv[1], default=("", 0.0))
     details = dict(safe.details)
     details["target_enforced"] = False
@@ -1793,12 +1785,15 @@ def solve_constrained(
             f"target set not reachable under (3)-(6) (with it as a constraint, {worst[0]} stayed at "
             f"{worst[1]:.3g}); plan without it: {safe.message}"
         )
+    return dataclasses.replace(_with_work_of(safe, result), message=message, details=details)
+
+
+def _with_work_of(result: SolveResult, other: SolveResult) -> SolveResult:
+    """``result``, with the iterations and time of the ``other`` attempt added in."""
     return dataclasses.replace(
-        safe,
-        iterations=result.iterations + safe.iterations,
-        solve_time_s=result.solve_time_s + safe.solve_time_s,
-        message=message,
-        details=details,
+        result,
+        iterations=result.iterations + other.iterations,
+        solve_time_s=result.solve_time_s + other.solve_time_s,
     )
 
 
@@ -1809,12 +1804,7 @@ def _combined(result: SolveResult, abandoned: SolveResult, key: str) -> SolveRes
     for earlier in ("warm_multipliers_abandoned_after", "warm_start_abandoned_after"):
         if earlier in abandoned.details and earlier != key:
             details[earlier] = abandoned.details[earlier]
-    return dataclasses.replace(
-        result,
-        iterations=abandoned.iterations + result.iterations,
-        solve_time_s=abandoned.solve_time_s + result.solve_time_s,
-        details=details,
-    )
+    return dataclasses.replace(_with_work_of(result, abandoned), details=details)
 
 
 def _solve(
