@@ -41,6 +41,7 @@ import importlib
 import math
 import os
 import statistics
+import subprocess
 import sys
 import time
 import traceback
@@ -601,3 +602,72 @@ def bench_newton(
         rows.append(row)
         print(f"newton: {name} done", file=sys.stderr, flush=True)
     return {"bench": "newton", "repeats": repeats, "rows": rows}
+
+
+#: ``blas_threads`` settings of the busy-machine bench: the solver's default and OpenBLAS's own.
+BUSY_SETTINGS: tuple[tuple[str, int | None], ...] = (("one thread", 1), ("OpenBLAS default", None))
+
+
+def _spinners(count: int) -> list[subprocess.Popen[bytes]]:
+    """``count`` processes that each keep a core busy (pure Python, no BLAS) until killed."""
+    return [
+        subprocess.Popen([sys.executable, "-c", "while True:\n    pass"], stdin=subprocess.DEVNULL)
+        for _ in range(count)
+    ]
+
+
+def bench_busy(repeats: int = 9) -> dict[str, Any]:
+    """Cold constrained solves with ``blas_threads=1`` and ``None``, on an idle and on a busy machine.
+
+    Busy: ``cpu_count − 1`` processes spin (at least one), so that the solve has one core
+    and OpenBLAS's other threads compete for the rest. The two settings alternate run by
+    run, so that both see the same stretches of the machine.
+    """
+    from ellipsoid_ros.core.blas import openblas_libraries
+    from ellipsoid_ros.core.ilqr import solve_constrained
+
+    problems = [("paper", bsc.paper("constrained")), ("3-D", bsc.three_d("constrained"))]
+    spin = max(1, (os.cpu_count() or 2) - 1)
+    rows = []
+    for machine in ("idle", "busy"):
+        procs = _spinners(spin) if machine == "busy" else []
+        try:
+            time.sleep(0.5 if procs else 0.0)
+            for name, scenario in problems:
+                times: dict[str, list[float]] = {label: [] for label, _ in BUSY_SETTINGS}
+                results: dict[str, Any] = {}
+                for _label, threads in BUSY_SETTINGS:
+                    solve_constrained(scenario, blas_threads=threads)  # warm-up (first-call costs)
+                for _ in range(repeats):
+                    for label, threads in BUSY_SETTINGS:
+                        started = time.perf_counter()
+                        results[label] = solve_constrained(scenario, blas_threads=threads)
+                        times[label].append(time.perf_counter() - started)
+                rows.append(
+                    {
+                        "machine": machine,
+                        "name": name,
+                        **{
+                            label: {
+                                "median_s": statistics.median(times[label]),
+                                "max_s": max(times[label]),
+                                "iterations": int(results[label].iterations),
+                                "certified": bool(results[label].certificate.certified),
+                                "objective": float(results[label].details["objective"]),
+                            }
+                            for label, _ in BUSY_SETTINGS
+                        },
+                    }
+                )
+                print(f"busy: {machine} {name} done", file=sys.stderr, flush=True)
+        finally:
+            for proc in procs:
+                proc.kill()
+                proc.wait()
+    return {
+        "bench": "busy",
+        "repeats": repeats,
+        "spinners": spin,
+        "openblas": [lib.path for lib in openblas_libraries()],
+        "rows": rows,
+    }

@@ -132,6 +132,8 @@ def _child(name: str, out: Path, quick: bool) -> int:
         result = bs.bench_constrained(repeats=1 if quick else 3, quick=quick)
     elif name == "newton":
         result = bs.bench_newton(counts=(1, 5) if quick else (1, 3, 5, 10), repeats=1 if quick else 3)
+    elif name == "busy":
+        result = bs.bench_busy(repeats=3 if quick else 9)
     elif name == "scaling":
         result = bs.bench_scaling(
             steps=(50, 100) if quick else (50, 100, 200, 400), repeats=1 if quick else 3
@@ -518,6 +520,39 @@ def _newton_section(data: Any) -> list[str]:
     ]
 
 
+def _busy_section(data: Any) -> list[str]:
+    """Cold solves with one OpenBLAS thread and with its default, idle and busy (``bench_busy``)."""
+    if data is None:
+        return []
+    one, default = "one thread", "OpenBLAS default"
+    libraries = ", ".join(Path(p).name for p in data.get("openblas", [])) or "none found"
+    rows = []
+    for row in data["rows"]:
+        a, b = row[one], row[default]
+        rows.append(
+            f"| {row['machine']} | {row['name']} | {_ms(a['median_s'])} / {_ms(a['max_s'])} | "
+            f"{_ms(b['median_s'])} / {_ms(b['max_s'])} | {_x(b['median_s'] / a['median_s'])} | "
+            f"{a['iterations']} / {b['iterations']} | {a['objective'] / b['objective'] - 1.0:+.1e} | "
+            f"{'yes' if a['certified'] else 'no'} / {'yes' if b['certified'] else 'no'} |"
+        )
+    return [
+        "### Busy machine: OpenBLAS threads (project only)",
+        "",
+        "`core.ilqr.solve_constrained` cold with `blas_threads=1` (the default: numpy's and SciPy's "
+        "OpenBLAS on one thread for the length of the solve, `core.blas.limited_threads`) and with "
+        "`blas_threads=None` (OpenBLAS's own count, one thread per core), alternating run by run, "
+        f"{data.get('repeats')} runs each; idle, then with {data.get('spinners')} process(es) spinning "
+        "a pure-Python loop, so that the solve has one core and OpenBLAS's other threads compete for "
+        f"the rest. Libraries set: {libraries}.",
+        "",
+        "| machine | problem | one thread: median / max ms | default: median / max ms | "
+        "default / one thread (median) | iterations | objective one vs default | certified |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def _recorder_section() -> list[str]:
     lines = ["## Recorder benchmark (`bench/bench_recorder.py`)", ""]
     md = RESULTS_DIR / "recorder.md"
@@ -585,6 +620,7 @@ def render() -> str:
     lines += _obstacle_scaling(_load("constrained"))
     lines += _scaling_section(_load("scaling"))
     lines += _newton_section(_load("newton"))
+    lines += _busy_section(_load("busy"))
     lines += _recorder_section()
     return "\n".join(lines) + "\n"
 
@@ -659,7 +695,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats and steps (smoke test)")
     parser.add_argument("--render", action="store_true", help="only re-render RESULTS.md")
     parser.add_argument(
-        "--only", nargs="*", default=None, help="benches to run (paper, constrained, scaling, newton)"
+        "--only",
+        nargs="*",
+        default=None,
+        help="benches to run (paper, paper_blas1, constrained, scaling, newton, busy, recorder)",
     )
     parser.add_argument("--no-tests", action="store_true", help="skip the baselines' tests (tests/bench)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
@@ -683,7 +722,7 @@ def main(argv: list[str] | None = None) -> int:
             if env["baseline_tests"]["returncode"] != 0:
                 print("[bench] the baselines' own tests failed: not timing wrong baselines", file=sys.stderr)
                 return 1
-        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "newton", "recorder"]
+        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "newton", "busy", "recorder"]
         runs = []
         for name in wanted:
             if name == "recorder":

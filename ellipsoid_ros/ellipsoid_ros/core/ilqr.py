@@ -68,6 +68,7 @@ from scipy.linalg import lapack, solve_triangular
 from scipy.optimize import nnls
 
 from .batched import apply, det, outer_products
+from .blas import limited_threads
 from .certificate import certify, unchecked_certificate
 from .constraints import (
     from_vector,
@@ -192,6 +193,13 @@ class ConstrainedOptions:
         has converged (:func:`_newton_ready`).
     certify_result : bool
         Run :func:`.certificate.certify` on the result.
+    blas_threads : int or None
+        Threads of numpy's and SciPy's OpenBLAS during the solve (:func:`.blas.limited_threads`;
+        the previous count is restored after it); ``None`` leaves the count alone. The solve's
+        matrices are small, and with OpenBLAS's default of one thread per core a busy core
+        makes its larger calls wait: measured (``make bench``, "Busy machine" in
+        ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
+        cores busy, one thread against the default.
     """
 
     tolerance: float = 1e-6
@@ -215,6 +223,7 @@ class ConstrainedOptions:
     newton_steps: int = 5
     newton_violation: float = 1e-2
     certify_result: bool = True
+    blas_threads: int | None = 1
 
 
 # --------------------------------------------------------------------------- problem data
@@ -1734,7 +1743,26 @@ def solve_constrained(
             "constrained method: obstacle_hessian must be 'gauss-newton' or 'exact', "
             f"got {opts.obstacle_hessian!r}"
         )
+    if opts.blas_threads is not None and not (
+        isinstance(opts.blas_threads, int)
+        and not isinstance(opts.blas_threads, bool)
+        and opts.blas_threads >= 1
+    ):
+        raise ScenarioError(
+            f"constrained method: blas_threads must be an integer >= 1 or None, got {opts.blas_threads!r}"
+        )
     scenario.require_target()
+    with limited_threads(opts.blas_threads):
+        return _solve_with_fallbacks(scenario, opts, warm_start, initial_controls)
+
+
+def _solve_with_fallbacks(
+    scenario: Scenario,
+    opts: ConstrainedOptions,
+    warm_start: SolveResult | None,
+    initial_controls: tuple[FloatArray, FloatArray] | None,
+) -> SolveResult:
+    """:func:`solve_constrained` after its checks: the attempts its Notes describe, in order."""
     if warm_start is not None:
         # A warm start with the multipliers that does not settle within a modest budget is abandoned.
         result = _solve(scenario, opts, warm_start, None, opts.warm_iterations)
