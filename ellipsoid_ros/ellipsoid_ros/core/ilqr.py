@@ -199,7 +199,8 @@ class ConstrainedOptions:
         matrices are small, and with OpenBLAS's default of one thread per core a busy core
         makes its larger calls wait: measured (``make bench``, "Busy machine" in
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
-        cores busy, one thread against the default.
+        cores busy took 206 ms with one thread and 326 ms with OpenBLAS's default (medians);
+        on the idle machine 194 and 192 ms.
     """
 
     tolerance: float = 1e-6
