@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import re
 import time
@@ -194,3 +195,79 @@ def test_a_plan_solved_after_its_horizon_is_reported_and_its_target_not_held(
         err = capfd.readouterr().err
         warning = r"plan 0 took \d+\.\d\d s, longer than the 0\.[23]\d s its horizon had left"
         assert re.search(warning, err), err
+
+
+def obstacle_set(*extra: tuple[float, float, float]) -> MarkerArray:
+    """The scenario's obstacle and balls ``(x, y, radius)``, as one full set on the topic."""
+    rock = load_scenario(SCENARIO).obstacles[0]
+    markers = [conv.delete_all_marker("map")]
+    markers.append(conv.marker_from_ellipsoid(rock.center, rock.configuration, ns="o", id=0, frame_id="map"))
+    for i, (x, y, r) in enumerate(extra, start=1):
+        markers.append(
+            conv.marker_from_ellipsoid(np.array([x, y]), np.eye(2) * r * r, ns="o", id=i, frame_id="map")
+        )
+    return MarkerArray(markers=markers)
+
+
+def wait_for(node: PlannerNode, key: str, count: int, timeout: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while node.diagnostics_values()[key] < count:
+        assert time.monotonic() < deadline, f"{key} did not reach {count}: {node.diagnostics_values()}"
+        time.sleep(0.02)  # polling the node's own state; the deadline is the synchronisation
+    return node.diagnostics_values()
+
+
+def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_holds(
+    monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Replans after the first are solved, then marked not certified (as a solve that stalled).
+
+    A far obstacle: the first plan still clears it and is kept (WARN). An obstacle on the first
+    plan's path: it no longer holds, and the planner says so at level ERROR, in the log too.
+    """
+    import ellipsoid_ros.ros.planner as planner_module
+
+    real_solve = planner_module.solve
+    solves = []
+
+    def stalling_after_the_first(*args: Any, **kwargs: Any) -> Any:
+        solves.append(args)
+        result = real_solve(*args, **kwargs)
+        if len(solves) == 1:
+            return result
+        stalled = dataclasses.replace(result.certificate, certified=False, failures=("stalled (test)",))
+        return dataclasses.replace(result, certificate=stalled)
+
+    monkeypatch.setattr(planner_module, "solve", stalling_after_the_first)
+    parameters = {
+        "scenario": str(SCENARIO), "method": "constrained", "horizon": 10.0, "step": 0.1,
+        "start_wait": 30.0, "start_subscribers": 0, "solver_process": False,
+    }  # fmt: skip
+    with running_node(**parameters) as node:
+        node._on_obstacles(obstacle_set())
+        values = wait_for(node, "replans", 1)
+        assert values["certified"] is True and values["plan_id"] == 0
+        assert node.status(values)[0] == "OK"
+
+        node._on_obstacles(obstacle_set((-3.0, 5.0, 0.3)))
+        values = wait_for(node, "replans_failed", 1)
+        assert values["plan_id"] == 0 and values["certified"] is True  # the first plan is kept
+        assert values["uncertified_replan"].startswith("plan 1 not certified (stalled (test))")
+        assert "keeping plan 0, whose rest still meets (3)-(6)" in values["uncertified_replan"]
+        assert node.status(values) == ("WARN", values["uncertified_replan"])
+
+        path = node.manoeuvre.plan.result.trajectory.q  # type: ignore[union-attr]
+        x, y = path[len(path) // 2]
+        node._on_obstacles(obstacle_set((-3.0, 5.0, 0.3), (float(x), float(y), 0.15)))
+        deadline = time.monotonic() + 60.0
+        while (
+            "breaks (3)-(6) for the current obstacles" not in node.diagnostics_values()["uncertified_replan"]
+        ):
+            assert time.monotonic() < deadline, node.diagnostics_values()
+            time.sleep(0.02)
+        values = node.diagnostics_values()
+        level, message = node.status(values)
+        assert level == "ERROR" and message == values["uncertified_replan"]
+        assert "the rest of plan 0 breaks (3)-(6)" in message
+        err = capfd.readouterr().err
+        assert "keeping plan 0, whose rest still meets" in err and message in err

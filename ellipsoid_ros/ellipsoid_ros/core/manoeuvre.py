@@ -22,6 +22,10 @@ Semantics (ARCHITECTURE, planner):
 - After ``t_final`` the manoeuvre holds: the target when the container reached
   the target set ``M`` (MATH §3) or the plan in force does, otherwise the state
   it ended in.
+- A replan that does not certify (:func:`judge_uncertified`) keeps the plan in
+  force when the rest of that plan still meets (3)–(6) for the replan's
+  obstacles and bounds; otherwise the planner flies the one of the two that
+  breaks them less, and says so at level ``ERROR``.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import numpy as np
 
 from .dynamics import discretize, step_exact
 from .ellipsoid import configuration_from_shape
-from .results import SolveResult
+from .results import CONSTRAINT_KEYS, Certificate, SolveResult, Trajectory
 from .scenario import Obstacle, Scenario, Target
 from .validation import FloatArray
 
@@ -578,3 +582,94 @@ def same_obstacle(a: Obstacle, b: Obstacle, tol: float) -> bool:
 def same_obstacles(a: Mapping[ObstacleKey, Obstacle], b: Mapping[ObstacleKey, Obstacle], tol: float) -> bool:
     """Same keys and, key by key, :func:`same_obstacle`."""
     return a.keys() == b.keys() and all(same_obstacle(a[k], b[k], tol) for k in a)
+
+
+# --------------------------------------------------------------------------- replans that do not certify
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What to do with a replan whose plan is not certified (:func:`judge_uncertified`).
+
+    Attributes
+    ----------
+    fly_new : bool
+        Swap in the new plan (else keep the plan in force and count the replan as failed).
+    level : str
+        ``"WARN"`` when the plan in force is kept because its rest still meets (3)–(6);
+        ``"ERROR"`` otherwise: the plan flown is not certified for the current problem
+        (it breaks (3)–(6), or misses the target set), and the planner says so loudly.
+    message : str
+        One line: which plan is flown and why.
+    """
+
+    fly_new: bool
+    level: str
+    message: str
+
+
+def remaining_trajectory(trajectory: Trajectory, t: float) -> Trajectory:
+    """The steps of ``trajectory`` from the one that holds at time ``t`` to its end (at least one)."""
+    k = int(np.searchsorted(trajectory.t, t, side="right")) - 1
+    k = min(max(k, 0), trajectory.steps - 1)
+    return Trajectory(
+        t=trajectory.t[k:], q=trajectory.q[k:], X=trajectory.X[k:], u=trajectory.u[k:], U=trajectory.U[k:]
+    )
+
+
+def worst_violation(certificate: Certificate) -> float:
+    """The largest violation of (3)–(6) in ``certificate`` (0 when all hold; the target set aside)."""
+    return max((float(certificate.max_violation[key]) for key in CONSTRAINT_KEYS), default=0.0)
+
+
+def meets_constraints(certificate: Certificate) -> bool:
+    """Whether (3)–(6) hold to the certificate's tolerance (the target set aside)."""
+    return worst_violation(certificate) <= certificate.tolerance
+
+
+def _first_failure(certificate: Certificate) -> str:
+    return certificate.failures[0] if certificate.failures else "not certified"
+
+
+def _what_it_misses(certificate: Certificate) -> str:
+    if not meets_constraints(certificate):
+        return f"it breaks (3)-(6) by up to {worst_violation(certificate):.3g}"
+    return "(3)-(6) hold" + ("" if certificate.reached_target else ", the target set is missed")
+
+
+def judge_uncertified(
+    request: PlanRequest,
+    result: SolveResult,
+    plan: Plan | None,
+    remainder: Certificate | None,
+) -> Verdict:
+    """Keep the plan in force or fly the new one, for a replan whose plan is not certified.
+
+    ``remainder`` is the certificate of the rest of ``plan`` (:func:`remaining_trajectory`
+    from the current time) against ``request.scenario``: the current obstacles and bounds.
+    It is ``None`` when there is no plan in force or that plan is for another target; the
+    new plan is then flown. Otherwise the plan in force is kept while its rest meets (3)–(6)
+    (the new problem may be feasible and the solve have stalled, or the target set be out of
+    reach while the old path still is clear). When it does not, the one of the two plans with
+    the smaller largest violation of (3)–(6) is flown (the new one on a tie, so a new plan
+    that only misses the target set is flown).
+    """
+    head = f"plan {request.id} not certified ({_first_failure(result.certificate)})"
+    if plan is None or remainder is None:
+        why = "no plan in force" if plan is None else f"plan {plan.request.id} in force is for another target"
+        return Verdict(True, "ERROR", f"{head}; flying it ({why}): {_what_it_misses(result.certificate)}")
+    old = plan.request.id
+    if meets_constraints(remainder):
+        return Verdict(
+            False,
+            "WARN",
+            f"{head}; keeping plan {old}, whose rest still meets (3)-(6) for the current obstacles",
+        )
+    broken = f"the rest of plan {old} breaks (3)-(6) for the current obstacles ({_first_failure(remainder)})"
+    if worst_violation(result.certificate) <= worst_violation(remainder):
+        return Verdict(
+            True, "ERROR", f"{head}; flying it, since {broken}: {_what_it_misses(result.certificate)}"
+        )
+    return Verdict(
+        False, "ERROR", f"{head}; keeping plan {old} although {broken}: the new plan breaks them more"
+    )

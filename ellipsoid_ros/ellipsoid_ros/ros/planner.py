@@ -20,6 +20,11 @@ Topics (relative names)
 Parameters: see ``config/planner.yaml`` and :func:`default_values`; the
 scenario file gives the defaults, other parameters override single fields.
 
+A constrained replan that does not certify keeps the plan in force while the rest of
+that plan still meets (3)–(6) for the replan's obstacles and bounds; otherwise the one
+of the two plans that breaks them less is flown and the planner says so at level ERROR
+(:func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified`, key ``uncertified_replan``).
+
 Threads: the executor runs the timers and subscriptions; one plain worker thread
 runs the solver (and, for the paper method, the certificate after the new plan
 is in force), so a replan never holds up the setpoint timer for longer than a
@@ -51,7 +56,16 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.certificate import certify
 from ..core.ellipsoid import configuration_from_shape
 from ..core.errors import EllipsoidError, NoSolutionError, ParameterError, ScenarioError
-from ..core.manoeuvre import Command, Manoeuvre, ManoeuvreOptions, Phase, PlanRequest
+from ..core.manoeuvre import (
+    Command,
+    Manoeuvre,
+    ManoeuvreOptions,
+    Phase,
+    PlanRequest,
+    Verdict,
+    judge_uncertified,
+    remaining_trajectory,
+)
 from ..core.scenario import METHODS, Constraints, Obstacle, Scenario, Target, Weights, load_scenario
 from ..core.solve import solve
 from . import conversions as conv
@@ -367,6 +381,9 @@ class PlannerNode(Node):
         self._certificates: dict[int, Any] = {}  # plan id -> Certificate (when computed)
         self._diagnostics_due = False
         self._last_solve: dict[str, Any] = {}
+        # The verdict on the last replan that did not certify, until a certified plan is swapped in.
+        self._verdict: Verdict | None = None
+        self._verdict_logged: tuple[bool, str, int] | None = None
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
         self._measured_at = -math.inf
         self._last_command: Command | None = None
@@ -629,6 +646,9 @@ class PlannerNode(Node):
             options: dict[str, Any] = {"certify_result": False} if deferred else {}
             outcome, value = self._run(solve_job, request.scenario, method, integrator, warm, options)
             result, error = (value, None) if outcome == "ok" else (None, str(value))
+            verdict = None
+            if result is not None and not deferred and not result.certificate.certified:
+                verdict = self._judge(request, result)
             elapsed = time.perf_counter() - started
             with self._lock:
                 self._last_solve = {
@@ -645,9 +665,16 @@ class PlannerNode(Node):
                         self.get_logger().warning(
                             f"replan {request.id} failed, keeping the last good plan: {error}"
                         )
+                elif verdict is not None and not verdict.fly_new:
+                    self.manoeuvre.fail(request, verdict.message)
+                    self._report(verdict)
                 else:
                     accepted = self.manoeuvre.accept(request, result)
                     if accepted:
+                        if verdict is not None:
+                            self._report(verdict)
+                        else:
+                            self._verdict = None  # certified, or the paper method's (certified after)
                         late = self._now() - request.t_final
                         if late >= 0.0:
                             # The horizon ran out while the plan was solved: nothing of it is left to fly.
@@ -664,6 +691,41 @@ class PlannerNode(Node):
                             self._certificates[request.id] = result.certificate
             if result is not None and deferred:
                 self._certify(request, result)
+
+    def _judge(self, request: PlanRequest, result: Any) -> Verdict:
+        """Keep the plan in force or fly ``result``, whose plan is not certified.
+
+        The rest of the plan in force, from the current time, is certified against the
+        request's problem (its obstacles and bounds) in the solver process, and
+        :func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified` decides.
+        """
+        with self._lock:
+            plan = self.manoeuvre.plan
+            now = self.manoeuvre.t
+        remainder = None
+        if plan is not None and plan.request.target_version == request.target_version:
+            rest = remaining_trajectory(plan.result.trajectory, now)
+            outcome, value = self._run(certify_job, request.scenario, rest)
+            if outcome == "ok":
+                remainder = value
+            elif not self._stop:
+                self.get_logger().warning(
+                    f"check of plan {plan.request.id} against replan {request.id} failed: {value}"
+                )
+        return judge_uncertified(request, result, plan, remainder)
+
+    def _report(self, verdict: Verdict) -> None:
+        """Hold ``verdict`` for the diagnostics and log it once per kind and plan (call under the lock)."""
+        self._verdict = verdict
+        plan = self.manoeuvre.plan
+        key = (verdict.fly_new, verdict.level, plan.request.id if plan is not None else -1)
+        if key == self._verdict_logged:
+            return
+        self._verdict_logged = key
+        if verdict.level == "ERROR":
+            self.get_logger().error(verdict.message)
+        else:
+            self.get_logger().warning(verdict.message)
 
     def _certify(self, request: PlanRequest, result: Any) -> None:
         """The exact certificate of a plan already in force (MATH §6), for the diagnostics."""
@@ -909,6 +971,7 @@ class PlannerNode(Node):
                 "replans_failed": m.stats.replans_failed,
                 "replans_discarded": m.stats.replans_discarded,
                 "last_failure": m.stats.last_failure,
+                "uncertified_replan": self._verdict.message if self._verdict is not None else "",
                 "last_solve_ok": self._last_solve.get("ok", ""),
                 "last_solve_time_s": self._last_solve.get("solve_time_s", math.nan),
                 "use_feedback": self.config.use_feedback,
@@ -933,21 +996,31 @@ class PlannerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         values = self.diagnostics_values()
-        m = self.manoeuvre
-        if m.phase is Phase.PLANNING and m.stats.replans_failed:
-            level, message = "ERROR", f"no plan: {m.stats.last_failure}"
-        elif self._last_solve.get("ok") is False:
-            level, message = "WARN", f"last replan failed, keeping the last good plan: {m.stats.last_failure}"
-        elif values["certificate"] == "done" and values["certified"] is False:
-            level, message = "WARN", f"{values['phase']}: plan not certified"
-        else:
-            level, message = "OK", str(values["phase"])
+        level, message = self.status(values)
         status = conv.diagnostic_status(
             f"{self.get_name()}: planner", level, message, values, hardware_id=self.get_name()
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(msg)
+
+    def status(self, values: Mapping[str, Any]) -> tuple[str, str]:
+        """The diagnostics level (``OK``, ``WARN``, ``ERROR``) and message for :meth:`diagnostics_values`."""
+        m = self.manoeuvre
+        verdict = self._verdict
+        if m.phase is Phase.PLANNING and m.stats.replans_failed:
+            level, message = "ERROR", f"no plan: {m.stats.last_failure}"
+        elif verdict is not None and verdict.level == "ERROR":
+            level, message = "ERROR", verdict.message
+        elif self._last_solve.get("ok") is False:
+            level, message = "WARN", f"last replan failed, keeping the last good plan: {m.stats.last_failure}"
+        elif verdict is not None:
+            level, message = verdict.level, verdict.message
+        elif values["certificate"] == "done" and values["certified"] is False:
+            level, message = "WARN", f"{values['phase']}: plan not certified"
+        else:
+            level, message = "OK", str(values["phase"])
+        return level, message
 
     def destroy_node(self) -> None:
         """Stop the solver thread (waits for a solve in progress), then destroy the node."""
