@@ -18,6 +18,7 @@ ellipsoid_planner:
     markers_rate: 10.0              # container/markers, Hz
     diagnostics_rate: 2.0           # diagnostics, Hz (also sent at once on a phase change or a new plan)
     replan_period: 0.5              # least seconds between two obstacle-triggered replans (coalesced)
+    solve_time_limit: 0.0           # seconds a constrained solve may take (0: the time its horizon has left)
     estimate_obstacle_velocity: true  # velocity of each obstacle from its last two sightings (moving ones)
     solver_process: true            # solve in a process of its own (false: a thread of the node's process)
     geometry_tolerance: 1.0e-4      # obstacle/target changes smaller than this are not changes

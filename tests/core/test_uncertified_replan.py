@@ -66,7 +66,7 @@ def replan(first: tuple[Scenario, SolveResult], extra: Obstacle) -> tuple[PlanRe
 
 
 def judged(
-    first: tuple[Scenario, SolveResult], extra: Obstacle, **options: int
+    first: tuple[Scenario, SolveResult], extra: Obstacle, **options: float
 ) -> tuple[Verdict, SolveResult, Certificate]:
     request, plan, now = replan(first, extra)
     new = solve_constrained(request.scenario, **options)
@@ -127,6 +127,14 @@ def test_when_both_plans_break_the_constraints_the_one_that_breaks_them_less_is_
     assert (worst_violation(new.certificate) < worst_violation(remainder)) is fly_new  # the cases are apart
     assert verdict.fly_new is fly_new and verdict.level == "ERROR"
     assert ("flying it, since" if fly_new else "keeping plan 0 although") in verdict.message
+
+
+def test_a_replan_cut_off_by_its_time_limit_says_so(first: tuple[Scenario, SolveResult]) -> None:
+    verdict, new, remainder = judged(first, ball(np.array([-3.0, 5.0]), 0.3, "far"), time_limit=1e-9)
+    assert new.details["time_limit_reached"] and meets_constraints(remainder)
+    assert not verdict.fly_new and verdict.message.startswith(
+        "plan 1 not certified, cut off by its time limit ("
+    )
 
 
 def test_without_a_plan_in_force_the_new_plan_is_flown_and_said_loudly(

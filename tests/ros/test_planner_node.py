@@ -7,6 +7,7 @@ import dataclasses
 import math
 import re
 import time
+import types
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,7 @@ def test_overrides_replace_single_fields() -> None:
         ("layout", [0.1, 0.2, 0.3]),  # not 2 per member
         ("tube_markers", -1),
         ("start_settle", -0.5),
+        ("solve_time_limit", -1.0),
         ("scenario", "/no/such/scenario.yaml"),
     ],
 )
@@ -139,6 +141,17 @@ def test_diagnostics_keys(node: PlannerNode) -> None:
     ):  # fmt: skip
         assert key in values, key
     assert values["phase"] == "planning"  # the scenario has a target; the first plan waits for obstacles
+
+
+def test_a_constrained_solve_may_take_solve_time_limit_and_at_most_the_horizon_left(
+    node: PlannerNode,
+) -> None:
+    request = types.SimpleNamespace(t_start=3.0, t_final=3.8)  # 0.8 s left
+    assert node.config.solve_time_limit == 0.0 and node._time_limit(request) == pytest.approx(0.8)  # type: ignore[arg-type]
+    node.config = dataclasses.replace(node.config, solve_time_limit=0.5)
+    assert node._time_limit(request) == 0.5  # type: ignore[arg-type]
+    node.config = dataclasses.replace(node.config, solve_time_limit=2.0)
+    assert node._time_limit(request) == pytest.approx(0.8)  # type: ignore[arg-type]
 
 
 def test_a_method_whose_module_is_missing_is_refused_in_diagnostics(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -231,7 +244,7 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
     solves = []
 
     def stalling_after_the_first(*args: Any, **kwargs: Any) -> Any:
-        solves.append(args)
+        solves.append(kwargs)
         result = real_solve(*args, **kwargs)
         if len(solves) == 1:
             return result
@@ -271,3 +284,5 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
         assert "the rest of plan 0 breaks (3)-(6)" in message
         err = capfd.readouterr().err
         assert "keeping plan 0, whose rest still meets" in err and message in err
+    # Each solve had the time its horizon had left (solve_time_limit 0), less than the 10 s horizon.
+    assert len(solves) >= 3 and all(0.0 < kwargs["time_limit"] <= 10.0 for kwargs in solves)

@@ -201,6 +201,14 @@ class ConstrainedOptions:
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
         cores busy took 206 ms with one thread and 326 ms with OpenBLAS's default (medians);
         on the idle machine 194 and 192 ms.
+    time_limit : float or None
+        Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
+        means no limit. Checked before each iteration: when the time is up, the solve stops
+        where it is and returns that point, with its gains and its certificate (which may
+        still certify it: a feasible point need not be optimal), ``converged=False`` and
+        ``details["time_limit_reached"]``; no fallback attempt starts after it. So a solve
+        can overrun the limit by one iteration, the Newton steps of one outer iteration (up to
+        ``newton_steps`` models) and the certificate.
     """
 
     tolerance: float = 1e-6
@@ -225,6 +233,7 @@ class ConstrainedOptions:
     newton_violation: float = 1e-2
     certify_result: bool = True
     blas_threads: int | None = 1
+    time_limit: float | None = None
 
 
 # --------------------------------------------------------------------------- problem data
@@ -1702,7 +1711,8 @@ def solve_constrained(
         ``"nudge"`` (``"none"``, ``"chosen side"`` or ``"other side"``: whether a cold start's
         initial guess was nudged off an obstacle, and to which side, see Notes),
         ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` /
-        ``"other_side_after"`` (iterations of an attempt given up for the next one) and, when the
+        ``"other_side_after"`` (iterations of an attempt given up for the next one),
+        ``"time_limit_reached"`` (the solve stopped by ``time_limit``, unconverged) and, when the
         target set could not be met and the plan without it is returned, ``"first_attempt"``.
         ``"multipliers"`` maps each constraint kind of :data:`KINDS` present to its
         multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
@@ -1752,9 +1762,25 @@ def solve_constrained(
         raise ScenarioError(
             f"constrained method: blas_threads must be an integer >= 1 or None, got {opts.blas_threads!r}"
         )
+    if opts.time_limit is not None and not (
+        isinstance(opts.time_limit, int | float)
+        and not isinstance(opts.time_limit, bool)
+        and opts.time_limit > 0.0
+    ):
+        raise ScenarioError(
+            f"constrained method: time_limit must be a number of seconds > 0 or None, got {opts.time_limit!r}"
+        )
     scenario.require_target()
+    deadline = math.inf if opts.time_limit is None else time.perf_counter() + float(opts.time_limit)
     with limited_threads(opts.blas_threads):
-        return _solve_with_fallbacks(scenario, opts, warm_start, initial_controls)
+        result = _solve_with_fallbacks(scenario, opts, warm_start, initial_controls, deadline)
+    timed_out = not result.converged and _out_of_time(deadline)
+    result.details["time_limit_reached"] = timed_out
+    if timed_out:
+        result = dataclasses.replace(
+            result, message=f"{result.message}; time limit of {opts.time_limit:g} s reached"
+        )
+    return result
 
 
 def _solve_with_fallbacks(
@@ -1762,37 +1788,57 @@ def _solve_with_fallbacks(
     opts: ConstrainedOptions,
     warm_start: SolveResult | None,
     initial_controls: tuple[FloatArray, FloatArray] | None,
+    deadline: float = math.inf,
 ) -> SolveResult:
-    """:func:`solve_constrained` after its checks: the attempts its Notes describe, in order."""
+    """:func:`solve_constrained` after its checks: the attempts its Notes describe, in order.
+
+    No attempt starts after ``deadline`` (``time.perf_counter()``); the last one is returned.
+    """
     if warm_start is not None:
         # A warm start with the multipliers that does not settle within a modest budget is abandoned.
-        result = _solve(scenario, opts, warm_start, None, opts.warm_iterations)
+        result = _solve(scenario, opts, warm_start, None, opts.warm_iterations, deadline=deadline)
         if (
             not (result.converged or result.certificate.certified)
             and result.details["warm_multipliers"] in _KEPT
         ):
+            if _out_of_time(deadline):
+                return result
             # The multipliers did not fit after all: again from the warm start's controls alone.
-            again = _solve(scenario, dataclasses.replace(opts, warm_multipliers=False), warm_start, None)
+            again = _solve(
+                scenario,
+                dataclasses.replace(opts, warm_multipliers=False),
+                warm_start,
+                None,
+                deadline=deadline,
+            )
             result = _combined(again, result, "warm_multipliers_abandoned_after")
         if not (result.converged or result.certificate.certified):
+            if _out_of_time(deadline):
+                return result
             result = _combined(
-                _solve(scenario, opts, None, initial_controls), result, "warm_start_abandoned_after"
+                _solve(scenario, opts, None, initial_controls, deadline=deadline),
+                result,
+                "warm_start_abandoned_after",
             )
     else:
-        result = _solve(scenario, opts, None, initial_controls)
+        result = _solve(scenario, opts, None, initial_controls, deadline=deadline)
     if result.converged or result.certificate.certified or not opts.enforce_target:
+        return result
+    if _out_of_time(deadline):
         return result
     # Not met with the target set as a constraint: the target may be unreachable under (3)–(6).
     # Solve again with the target only in the cost; if that meets (3)–(6), return that safe plan
     # and say that the target set is what could not be met.
-    safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None)
+    safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None, deadline=deadline)
     if not safe.converged:
         failed = _with_work_of(result, safe)
         if result.details["nudge"] != "chosen side":
             return failed
+        if _out_of_time(deadline):
+            return failed
         # Stalled on the side the tie-break chose, with and without the target set (as when the
         # container cannot squeeze past on that side within r_min): the other side, from the start.
-        other = _solve(scenario, opts, None, initial_controls, other_side=True)
+        other = _solve(scenario, opts, None, initial_controls, other_side=True, deadline=deadline)
         if other.converged or other.certificate.certified:
             return _combined(other, failed, "other_side_after")
         return _with_work_of(failed, other)
@@ -1815,6 +1861,10 @@ def _solve_with_fallbacks(
             f"{worst[1]:.3g}); plan without it: {safe.message}"
         )
     return dataclasses.replace(_with_work_of(safe, result), message=message, details=details)
+
+
+def _out_of_time(deadline: float) -> bool:
+    return time.perf_counter() >= deadline
 
 
 def _with_work_of(result: SolveResult, other: SolveResult) -> SolveResult:
@@ -1843,11 +1893,13 @@ def _solve(
     initial_controls: tuple[FloatArray, FloatArray] | None,
     kept_multiplier_budget: int | None = None,
     other_side: bool = False,
+    deadline: float = math.inf,
 ) -> SolveResult:
     """One AL-iLQR solve with fixed options (see :func:`solve_constrained`).
 
     ``kept_multiplier_budget`` caps the iterations when a warm start's multipliers are taken over;
-    ``other_side`` nudges a cold start's initial guess to the other side (:func:`_break_symmetry`).
+    ``other_side`` nudges a cold start's initial guess to the other side (:func:`_break_symmetry`);
+    no iteration starts after ``deadline`` (``time.perf_counter()``; the point reached is returned).
     """
     start = time.perf_counter()
     P = _problem(scenario, opts)
@@ -1909,7 +1961,8 @@ def _solve(
     refinements = 0
     no_model = False
     newton_settled = False
-    while outer < opts.max_outer and iterations < limit and not no_model:
+    timed_out = False
+    while outer < opts.max_outer and iterations < limit and not no_model and not timed_out:
         outer += 1
         # ---- inner loop: iLQR on the augmented Lagrangian with fixed multipliers
         inner_ok = False
@@ -1930,6 +1983,9 @@ def _solve(
             newton_settled = False
             inner_ok = True
         while iterations < limit and not inner_ok:
+            if _out_of_time(deadline):
+                timed_out = True
+                break
             if iterations - inner_start >= opts.max_inner:
                 inner_ok = True  # slow progress with these multipliers: update them instead
                 break
@@ -2027,6 +2083,9 @@ def _solve(
             for kind in P.kinds
             if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
         ]
+        if _out_of_time(deadline):
+            timed_out = True
+            break
         budget = min(opts.newton_steps, limit - iterations)
         first, newton_first = newton_first, False
         if budget > 0 and inner_ok and (first or max_v <= opts.newton_violation):

@@ -654,7 +654,8 @@ def judge_uncertified(
     the smaller largest violation of (3)–(6) is flown (the new one on a tie, so a new plan
     that only misses the target set is flown).
     """
-    head = f"plan {request.id} not certified ({_first_failure(result.certificate)})"
+    cut = ", cut off by its time limit" if result.details.get("time_limit_reached") else ""
+    head = f"plan {request.id} not certified{cut} ({_first_failure(result.certificate)})"
     if plan is None or remainder is None:
         why = "no plan in force" if plan is None else f"plan {plan.request.id} in force is for another target"
         return Verdict(True, "ERROR", f"{head}; flying it ({why}): {_what_it_misses(result.certificate)}")

@@ -95,6 +95,7 @@ class PlannerConfig:
     markers_rate: float
     diagnostics_rate: float
     replan_period: float
+    solve_time_limit: float
     geometry_tolerance: float
     use_feedback: bool
     feedback_timeout: float
@@ -231,6 +232,7 @@ def build_config(values: Mapping[str, Any], scenario: Scenario | None = None) ->
         markers_rate=_number(values, "markers_rate", minimum=0.0, strict=True),
         diagnostics_rate=_number(values, "diagnostics_rate", minimum=0.0, strict=True),
         replan_period=_number(values, "replan_period", minimum=0.0),
+        solve_time_limit=_number(values, "solve_time_limit", minimum=0.0),
         geometry_tolerance=_number(values, "geometry_tolerance", minimum=0.0),
         use_feedback=use_feedback,
         feedback_timeout=_number(values, "feedback_timeout", minimum=0.0, strict=True),
@@ -262,6 +264,7 @@ def default_values(scenario: Scenario) -> dict[str, Any]:
         "markers_rate": 10.0,
         "diagnostics_rate": 2.0,
         "replan_period": 0.5,
+        "solve_time_limit": 0.0,
         "geometry_tolerance": 1e-4,
         "use_feedback": False,
         "feedback_timeout": 0.5,
@@ -644,6 +647,8 @@ class PlannerNode(Node):
             # delay the new plan; the constrained method certifies as part of its solve.
             deferred = method == "paper"
             options: dict[str, Any] = {"certify_result": False} if deferred else {}
+            if method == "constrained":
+                options["time_limit"] = self._time_limit(request)
             outcome, value = self._run(solve_job, request.scenario, method, integrator, warm, options)
             result, error = (value, None) if outcome == "ok" else (None, str(value))
             verdict = None
@@ -691,6 +696,16 @@ class PlannerNode(Node):
                             self._certificates[request.id] = result.certificate
             if result is not None and deferred:
                 self._certify(request, result)
+
+    def _time_limit(self, request: PlanRequest) -> float:
+        """Seconds a constrained solve of ``request`` may take: ``solve_time_limit``, at most the time left.
+
+        A plan solved after its final time has nothing left to fly; one cut off by the limit is
+        returned as far as it got, and judged like any plan that does not certify.
+        """
+        left = max(request.t_final - request.t_start, 1e-3)
+        limit = self.config.solve_time_limit
+        return left if limit <= 0.0 else min(limit, left)
 
     def _judge(self, request: PlanRequest, result: Any) -> Verdict:
         """Keep the plan in force or fly ``result``, whose plan is not certified.
