@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path as PathMsg
 from visualization_msgs.msg import Marker, MarkerArray
@@ -409,6 +409,47 @@ def test_switching_to_the_constrained_method_replans_from_the_current_state(
     assert status["method"] == "constrained" and float(status["t_final"]) == pytest.approx(20.0)
     watch.wait_for(lambda: planner_status(watch).get("certificate") == "done", 30.0, "its certificate")
     assert planner_status(watch)["certified"] == "true"
+    assert planner.running
+
+
+def test_a_replan_cut_off_by_its_time_limit_is_judged_and_a_broken_plan_is_reported_as_an_error(
+    tmp_path: Path, start_node: Any, watch: Any
+) -> None:
+    """``solve_time_limit`` set far below a solve's set-up time, then an obstacle dropped on the target.
+
+    The replan stops before its first iteration (its plan is the warm start's rollout, which runs
+    into the new obstacle), and the rest of the plan in force runs into it too: the planner says so
+    at level ERROR, in ``diagnostics`` and in its log. (Keeping a plan whose rest still holds is
+    tested in-process, ``tests/ros/test_planner_node.py``: here a cut-off warm start is the plan in
+    force rolled out again, which holds or breaks with it.)
+    """
+    scenario_path = write_scenario(tmp_path, time={"t0": 0.0, "t1": 20.0, "steps": 400},
+                                   weights={"alpha": 400.0, "beta": 400.0})  # fmt: skip
+    watch.publish("obstacles", obstacle_array(([2.0, 2.6], ROCK_Q)))
+    planner = start_node("planner", PLANNER_YAML, {"scenario": str(scenario_path), "start_wait": 20.0})
+    first = watch.wait_for(
+        lambda: (s := planner_status(watch)).get("certified") == "true" and s.get("obstacles") == "1" and s,
+        60.0,
+        "a certified first plan with the obstacle",
+    )
+    (result,) = watch.set_parameters("ellipsoid_planner", {"solve_time_limit": 1e-6})
+    assert result.successful
+    watch.publish("obstacles", obstacle_array(([2.0, 2.6], ROCK_Q), ([4.0, 4.0], np.eye(2) * 0.09)))
+
+    def verdict() -> Any:
+        for received in reversed(watch.received.get("diagnostics", [])):
+            for st in received.msg.status:
+                if st.name.endswith(": planner"):
+                    values = {kv.key: kv.value for kv in st.values}
+                    return values.get("uncertified_replan") and (st, values)
+        return False
+
+    status, values = watch.wait_for(verdict, 60.0, "the verdict on the cut-off replan")
+    message = values["uncertified_replan"]
+    assert "cut off by its time limit" in message
+    assert f"the rest of plan {first['plan_id']} breaks (3)-(6) for the current obstacles" in message
+    assert status.level == DiagnosticStatus.ERROR and status.message == message
+    assert "[ERROR]" in planner.log() and "cut off by its time limit" in planner.log()
     assert planner.running
 
 
