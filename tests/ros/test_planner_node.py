@@ -265,6 +265,7 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
         node._on_obstacles(obstacle_set((-3.0, 5.0, 0.3)))
         values = wait_for(node, "replans_failed", 1)
         assert values["plan_id"] == 0 and values["certified"] is True  # the first plan is kept
+        assert values["min_clearance"] >= 0.05  # its rest, checked against both obstacles
         assert values["uncertified_replan"].startswith("plan 1 not certified (stalled (test))")
         assert "keeping plan 0, whose rest still meets (3)-(6)" in values["uncertified_replan"]
         assert node.status(values) == ("WARN", values["uncertified_replan"])
@@ -281,6 +282,9 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
         values = node.diagnostics_values()
         level, message = node.status(values)
         assert level == "ERROR" and message == values["uncertified_replan"]
+        assert (
+            values["certified"] is False
+        )  # whichever plan is flown, it is not certified for these obstacles
         assert "the rest of plan 0 breaks (3)-(6)" in message
         err = capfd.readouterr().err
         assert "keeping plan 0, whose rest still meets" in err and message in err

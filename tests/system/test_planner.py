@@ -449,6 +449,7 @@ def test_a_replan_cut_off_by_its_time_limit_is_judged_and_a_broken_plan_is_repor
     assert "cut off by its time limit" in message
     assert f"the rest of plan {first['plan_id']} breaks (3)-(6) for the current obstacles" in message
     assert status.level == DiagnosticStatus.ERROR and status.message == message
+    assert values["certified"] == "false" and float(values["min_clearance"]) < 0.05  # the plan flown, now
     assert "[ERROR]" in planner.log() and "cut off by its time limit" in planner.log()
     assert planner.running
 

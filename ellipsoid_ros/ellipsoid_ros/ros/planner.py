@@ -651,9 +651,9 @@ class PlannerNode(Node):
                 options["time_limit"] = self._time_limit(request)
             outcome, value = self._run(solve_job, request.scenario, method, integrator, warm, options)
             result, error = (value, None) if outcome == "ok" else (None, str(value))
-            verdict = None
+            verdict, remainder = None, None
             if result is not None and not deferred and not result.certificate.certified:
-                verdict = self._judge(request, result)
+                verdict, remainder = self._judge(request, result)
             elapsed = time.perf_counter() - started
             with self._lock:
                 self._last_solve = {
@@ -673,6 +673,10 @@ class PlannerNode(Node):
                 elif verdict is not None and not verdict.fly_new:
                     self.manoeuvre.fail(request, verdict.message)
                     self._report(verdict)
+                    kept = self.manoeuvre.plan
+                    if kept is not None and remainder is not None:
+                        # The plan in force, as checked now: its rest against the current obstacles.
+                        self._certificates[kept.request.id] = remainder
                 else:
                     accepted = self.manoeuvre.accept(request, result)
                     if accepted:
@@ -707,12 +711,13 @@ class PlannerNode(Node):
         limit = self.config.solve_time_limit
         return left if limit <= 0.0 else min(limit, left)
 
-    def _judge(self, request: PlanRequest, result: Any) -> Verdict:
+    def _judge(self, request: PlanRequest, result: Any) -> tuple[Verdict, Any]:
         """Keep the plan in force or fly ``result``, whose plan is not certified.
 
         The rest of the plan in force, from the current time, is certified against the
         request's problem (its obstacles and bounds) in the solver process, and
-        :func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified` decides.
+        :func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified` decides. Returns the verdict
+        and that certificate (``None`` without a plan in force for the same target).
         """
         with self._lock:
             plan = self.manoeuvre.plan
@@ -727,7 +732,7 @@ class PlannerNode(Node):
                 self.get_logger().warning(
                     f"check of plan {plan.request.id} against replan {request.id} failed: {value}"
                 )
-        return judge_uncertified(request, result, plan, remainder)
+        return judge_uncertified(request, result, plan, remainder), remainder
 
     def _report(self, verdict: Verdict) -> None:
         """Hold ``verdict`` for the diagnostics and log it once per kind and plan (call under the lock)."""
