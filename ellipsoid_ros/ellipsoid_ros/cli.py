@@ -38,6 +38,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--integrator", choices=["euler", "zoh", "rk4"], default=None)
     p.add_argument("--out", default=None, help="folder for trajectory.csv, q/Q/u/U tables and figures")
     p.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="constrained method: stop after this long and return the point reached, certified or not",
+    )
 
     p = sub.add_parser("demo", help="run planner, formation agent and obstacle publisher to the end")
     p.add_argument("--scenario", default="config/scenarios/paper_obstacle.yaml")
@@ -85,7 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .commands.solve import run_solve
 
         return run_solve(
-            args.scenario, method=args.method, integrator=args.integrator, out=args.out, as_json=args.json
+            args.scenario,
+            method=args.method,
+            integrator=args.integrator,
+            out=args.out,
+            as_json=args.json,
+            time_limit=args.time_limit,
         )
     if args.command == "demo":
         from .demo import run_demo

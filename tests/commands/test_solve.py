@@ -173,3 +173,25 @@ def test_plot_of_a_solve_folder_draws_its_obstacles_and_target(tmp_path: Path) -
     np.testing.assert_allclose(run.obstacles[0].centers, np.tile([2.0, 2.6], (101, 1)))
     assert run_plot(str(out), out=str(tmp_path / "figures")) == 0
     assert (tmp_path / "figures" / "terminal.png").stat().st_size > 10_000
+
+
+def test_time_limit_returns_the_point_reached_and_says_so(capsys: pytest.CaptureFixture[str]) -> None:
+    path = str(SCENARIOS / "example_3d.yaml")
+    assert run_solve(path, method="constrained", time_limit=1e-9, as_json=True) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads(out[-1])
+    assert summary["method"] == "constrained" and summary["iterations"] == 0
+    assert summary["certified"] is False  # the initial guess runs through the boulder
+    assert any(line.endswith("time limit of 1e-09 s reached") for line in out), out
+
+
+@pytest.mark.parametrize(
+    ("method", "limit", "says"),
+    [("paper", 1.0, "only the constrained method"), ("constrained", -1.0, "time_limit must be")],
+)
+def test_a_time_limit_the_method_cannot_take_is_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], method: str, limit: float, says: str
+) -> None:
+    assert run_solve(str(SCENARIOS / "example_3d.yaml"), method=method, time_limit=limit) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err

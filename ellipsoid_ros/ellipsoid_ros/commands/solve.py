@@ -30,13 +30,22 @@ def run_solve(
     integrator: str | None = None,
     out: str | None = None,
     as_json: bool = False,
+    time_limit: float | None = None,
 ) -> int:
-    """Solve ``scenario_path``; return 0 (solved, certified or not), 2 (bad input) or 3 (no solution)."""
+    """Solve ``scenario_path``; return 0 (solved, certified or not), 2 (bad input) or 3 (no solution).
+
+    ``time_limit`` (seconds) is the constrained method's option of that name.
+    """
     try:
         scenario = load_scenario(scenario_path)
+        options: dict[str, float] = {}
+        if time_limit is not None:
+            if (method or scenario.method) != "constrained":
+                raise ScenarioError("--time-limit: only the constrained method takes a time limit")
+            options["time_limit"] = time_limit
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            result = solve(scenario, method=method, integrator=integrator)
+            result = solve(scenario, method=method, integrator=integrator, **options)
     except (ScenarioError, EllipsoidError) as exc:
         print(f"ellipsoid solve: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
