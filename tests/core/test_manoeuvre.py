@@ -299,6 +299,26 @@ def test_a_parameter_change_replans_at_once_from_the_current_state() -> None:
     np.testing.assert_allclose(request.scenario.q0, m.q)
 
 
+def test_a_failed_parameter_replan_is_retried_at_the_replan_rate_until_a_plan_is_taken() -> None:
+    m = Manoeuvre(make_scenario(), OPTIONS)
+    first = m.next_request(0.0)
+    assert first is not None
+    m.accept(first, fake_result(first))
+    m.set_problem(m.base.replace(weights=dataclasses.replace(m.base.weights, alpha=5.0)))
+    failed = m.next_request(0.5)
+    assert failed is not None and failed.reasons == ("parameters",)
+    m.fail(failed, "not certified")
+    assert m.plan is not None and m.plan.request.id == first.id
+    assert m.seconds_until_request(0.6) == pytest.approx(0.4)  # replan_period after the failed one
+    assert m.next_request(0.6) is None
+    again = m.next_request(1.0)
+    assert again is not None and again.reasons == ("parameters",)
+    m.accept(again, fake_result(again))
+    assert m.seconds_until_request(1.1) is None  # taken: nothing pending
+    m.set_problem(m.base.replace(weights=dataclasses.replace(m.base.weights, alpha=6.0)))
+    assert m.seconds_until_request(1.1) == 0.0  # a new change goes at once
+
+
 class GridPolicy:
     """Piecewise constant on a grid, as the solvers' policies are: ``u = −k_i (q − q_T)`` on step ``i``."""
 

@@ -81,3 +81,28 @@ def test_a_bad_time_limit_is_refused_with_its_name(bad: object) -> None:
     scenario = load_scenario(SCENARIOS / "paper_obstacle.yaml")
     with pytest.raises(ScenarioError, match="time_limit"):
         solve_constrained(scenario, time_limit=bad)
+
+
+def test_a_solve_that_ends_unconverged_within_its_limit_is_not_reported_as_cut_off() -> None:
+    scenario = load_scenario(SCENARIOS / "paper_obstacle.yaml")
+    result = solve_constrained(scenario, max_iterations=1, time_limit=1e6)
+    assert not result.converged  # it ran out of iterations (each attempt one), not of time
+    assert result.details["time_limit_reached"] is False and "time limit" not in result.message
+
+
+def test_out_of_time_the_attempt_that_breaks_the_constraints_least_is_returned() -> None:
+    """As when the time runs out early in a fallback attempt, after an earlier one got further."""
+    from ellipsoid_ros.core.ilqr import ConstrainedOptions, _out_of_time_result
+
+    scenario = load_scenario(SCENARIOS / "paper_obstacle.yaml")
+    further = solve_constrained(scenario, max_iterations=3)
+    barely = solve_constrained(scenario, time_limit=TINY)
+    worst = [max(r.certificate.max_violation.values()) for r in (further, barely)]
+    assert worst[0] < worst[1]  # the case: the later attempt is the worse one
+    opts = ConstrainedOptions(time_limit=TINY)
+    picked = _out_of_time_result(barely, [further, barely], opts)
+    np.testing.assert_array_equal(picked.trajectory.U, further.trajectory.U)
+    assert picked.iterations == further.iterations + barely.iterations
+    assert picked.message == f"{further.message}; time limit of {TINY:g} s reached"
+    kept = _out_of_time_result(further, [barely, further], opts)  # the last is the better: kept
+    np.testing.assert_array_equal(kept.trajectory.U, further.trajectory.U)

@@ -270,6 +270,15 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
         assert "keeping plan 0, whose rest still meets (3)-(6)" in values["uncertified_replan"]
         assert node.status(values) == ("WARN", values["uncertified_replan"])
 
+        node._on_obstacles(obstacle_set())  # back to the first plan's obstacles: the verdict is void
+        deadline = time.monotonic() + 60.0
+        while node.diagnostics_values()["uncertified_replan"]:
+            assert time.monotonic() < deadline, node.diagnostics_values()
+            time.sleep(0.02)
+        values = node.diagnostics_values()
+        assert values["plan_id"] == 0 and values["certified"] is True and node.status(values)[0] == "OK"
+        assert values["min_clearance"] == node.manoeuvre.plan.result.certificate.min_clearance  # type: ignore[union-attr]
+
         path = node.manoeuvre.plan.result.trajectory.q  # type: ignore[union-attr]
         x, y = path[len(path) // 2]
         node._on_obstacles(obstacle_set((-3.0, 5.0, 0.3), (float(x), float(y), 0.15)))

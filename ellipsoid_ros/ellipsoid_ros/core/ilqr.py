@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -204,9 +205,11 @@ class ConstrainedOptions:
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
-        where it is and returns that point, with its gains and its certificate (which may
-        still certify it: a feasible point need not be optimal), ``converged=False`` and
-        ``details["time_limit_reached"]``; no fallback attempt starts after it. So a solve
+        where it is and returns that point (or, if a fallback attempt was under way, the
+        attempt's point that breaks (3)–(6) least), with its gains and its certificate (which
+        may still certify it: a feasible point need not be optimal), ``converged=False`` and
+        ``details["time_limit_reached"]`` (true only when the limit stopped the solve); no
+        fallback attempt starts after it. So a solve
         can overrun the limit by one iteration, the Newton steps of one outer iteration (up to
         ``newton_steps`` models) and the certificate.
     """
@@ -1763,7 +1766,7 @@ def solve_constrained(
             f"constrained method: blas_threads must be an integer >= 1 or None, got {opts.blas_threads!r}"
         )
     if opts.time_limit is not None and not (
-        isinstance(opts.time_limit, int | float)
+        isinstance(opts.time_limit, numbers.Real)
         and not isinstance(opts.time_limit, bool)
         and opts.time_limit > 0.0
     ):
@@ -1771,16 +1774,51 @@ def solve_constrained(
             f"constrained method: time_limit must be a number of seconds > 0 or None, got {opts.time_limit!r}"
         )
     scenario.require_target()
-    deadline = math.inf if opts.time_limit is None else time.perf_counter() + float(opts.time_limit)
+    clock = _Clock(math.inf if opts.time_limit is None else time.perf_counter() + float(opts.time_limit))
     with limited_threads(opts.blas_threads):
-        result = _solve_with_fallbacks(scenario, opts, warm_start, initial_controls, deadline)
-    timed_out = not result.converged and _out_of_time(deadline)
-    result.details["time_limit_reached"] = timed_out
-    if timed_out:
-        result = dataclasses.replace(
-            result, message=f"{result.message}; time limit of {opts.time_limit:g} s reached"
-        )
+        result = _solve_with_fallbacks(scenario, opts, warm_start, initial_controls, clock)
+    if clock.hit:
+        result = _out_of_time_result(result, clock.attempts, opts)
+    result.details["time_limit_reached"] = clock.hit
     return result
+
+
+@dataclass
+class _Clock:
+    """A solve's deadline (``time.perf_counter()``), whether it stopped the solve, and its attempts."""
+
+    deadline: float
+    hit: bool = False
+    attempts: list[SolveResult] = field(default_factory=list)
+
+    def expired(self) -> bool:
+        """Whether the time is up (the caller then stops, so it is recorded as a stop)."""
+        if time.perf_counter() >= self.deadline:
+            self.hit = True
+        return self.hit
+
+
+def _out_of_time_result(
+    result: SolveResult, attempts: list[SolveResult], opts: ConstrainedOptions
+) -> SolveResult:
+    """The result of a solve the time limit stopped: of ``result`` and the ``attempts`` made, the one
+    that breaks (3)–(6) least (``result`` on a tie; the last attempt may have barely started), with
+    the iterations and time of all the attempts."""
+
+    def worst(r: SolveResult) -> float:
+        return max((float(v) for v in r.certificate.max_violation.values()), default=0.0)
+
+    best = min(attempts, key=worst, default=result)
+    if worst(best) < worst(result):
+        result = dataclasses.replace(
+            best,
+            iterations=sum(r.iterations for r in attempts),
+            solve_time_s=sum(r.solve_time_s for r in attempts),
+            details={**best.details, "attempts": len(attempts)},
+        )
+    return dataclasses.replace(
+        result, message=f"{result.message}; time limit of {opts.time_limit:g} s reached"
+    )
 
 
 def _solve_with_fallbacks(
@@ -1788,20 +1826,21 @@ def _solve_with_fallbacks(
     opts: ConstrainedOptions,
     warm_start: SolveResult | None,
     initial_controls: tuple[FloatArray, FloatArray] | None,
-    deadline: float = math.inf,
+    clock: _Clock | None = None,
 ) -> SolveResult:
     """:func:`solve_constrained` after its checks: the attempts its Notes describe, in order.
 
-    No attempt starts after ``deadline`` (``time.perf_counter()``); the last one is returned.
+    No attempt starts once ``clock`` has expired (the caller then picks among ``clock.attempts``).
     """
+    clock = clock or _Clock(math.inf)
     if warm_start is not None:
         # A warm start with the multipliers that does not settle within a modest budget is abandoned.
-        result = _solve(scenario, opts, warm_start, None, opts.warm_iterations, deadline=deadline)
+        result = _solve(scenario, opts, warm_start, None, opts.warm_iterations, clock=clock)
         if (
             not (result.converged or result.certificate.certified)
             and result.details["warm_multipliers"] in _KEPT
         ):
-            if _out_of_time(deadline):
+            if clock.expired():
                 return result
             # The multipliers did not fit after all: again from the warm start's controls alone.
             again = _solve(
@@ -1809,36 +1848,36 @@ def _solve_with_fallbacks(
                 dataclasses.replace(opts, warm_multipliers=False),
                 warm_start,
                 None,
-                deadline=deadline,
+                clock=clock,
             )
             result = _combined(again, result, "warm_multipliers_abandoned_after")
         if not (result.converged or result.certificate.certified):
-            if _out_of_time(deadline):
+            if clock.expired():
                 return result
             result = _combined(
-                _solve(scenario, opts, None, initial_controls, deadline=deadline),
+                _solve(scenario, opts, None, initial_controls, clock=clock),
                 result,
                 "warm_start_abandoned_after",
             )
     else:
-        result = _solve(scenario, opts, None, initial_controls, deadline=deadline)
+        result = _solve(scenario, opts, None, initial_controls, clock=clock)
     if result.converged or result.certificate.certified or not opts.enforce_target:
         return result
-    if _out_of_time(deadline):
+    if clock.expired():
         return result
     # Not met with the target set as a constraint: the target may be unreachable under (3)–(6).
     # Solve again with the target only in the cost; if that meets (3)–(6), return that safe plan
     # and say that the target set is what could not be met.
-    safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None, deadline=deadline)
+    safe = _solve(scenario, dataclasses.replace(opts, enforce_target=False), None, None, clock=clock)
     if not safe.converged:
         failed = _with_work_of(result, safe)
         if result.details["nudge"] != "chosen side":
             return failed
-        if _out_of_time(deadline):
+        if clock.expired():
             return failed
         # Stalled on the side the tie-break chose, with and without the target set (as when the
         # container cannot squeeze past on that side within r_min): the other side, from the start.
-        other = _solve(scenario, opts, None, initial_controls, other_side=True, deadline=deadline)
+        other = _solve(scenario, opts, None, initial_controls, other_side=True, clock=clock)
         if other.converged or other.certificate.certified:
             return _combined(other, failed, "other_side_after")
         return _with_work_of(failed, other)
@@ -1861,10 +1900,6 @@ def _solve_with_fallbacks(
             f"{worst[1]:.3g}); plan without it: {safe.message}"
         )
     return dataclasses.replace(_with_work_of(safe, result), message=message, details=details)
-
-
-def _out_of_time(deadline: float) -> bool:
-    return time.perf_counter() >= deadline
 
 
 def _with_work_of(result: SolveResult, other: SolveResult) -> SolveResult:
@@ -1893,14 +1928,16 @@ def _solve(
     initial_controls: tuple[FloatArray, FloatArray] | None,
     kept_multiplier_budget: int | None = None,
     other_side: bool = False,
-    deadline: float = math.inf,
+    clock: _Clock | None = None,
 ) -> SolveResult:
     """One AL-iLQR solve with fixed options (see :func:`solve_constrained`).
 
     ``kept_multiplier_budget`` caps the iterations when a warm start's multipliers are taken over;
     ``other_side`` nudges a cold start's initial guess to the other side (:func:`_break_symmetry`);
-    no iteration starts after ``deadline`` (``time.perf_counter()``; the point reached is returned).
+    no iteration starts once ``clock`` has expired (the point reached is returned); the result is
+    appended to ``clock.attempts``.
     """
+    clock = clock or _Clock(math.inf)
     start = time.perf_counter()
     P = _problem(scenario, opts)
     tol = opts.tolerance
@@ -1983,7 +2020,7 @@ def _solve(
             newton_settled = False
             inner_ok = True
         while iterations < limit and not inner_ok:
-            if _out_of_time(deadline):
+            if clock.expired():
                 timed_out = True
                 break
             if iterations - inner_start >= opts.max_inner:
@@ -2083,7 +2120,7 @@ def _solve(
             for kind in P.kinds
             if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
         ]
-        if _out_of_time(deadline):
+        if clock.expired():
             timed_out = True
             break
         budget = min(opts.newton_steps, limit - iterations)
@@ -2137,6 +2174,7 @@ def _solve(
     )
     result.details["warm_multipliers"] = warm_multipliers
     result.details["nudge"] = nudge
+    clock.attempts.append(result)
     return result
 
 

@@ -213,6 +213,7 @@ class Manoeuvre:
         self._pending: set[str] = set()
         self._planned_obstacles: dict[ObstacleKey, Obstacle] = {}
         self._last_obstacle_request_t = -math.inf
+        self._parameters_retry_t = -math.inf  # a failed parameter replan is retried from then on
         self._next_id = 0
         self._in_flight: PlanRequest | None = None
         self._hold: tuple[FloatArray, FloatArray] | None = None
@@ -273,6 +274,7 @@ class Manoeuvre:
         """New dynamics, weights, constraints or method (a parameter change): replan at once."""
         self.base = base
         self._discretized.clear()
+        self._parameters_retry_t = -math.inf
         if self.target is not None and self._hold is None:
             self._pending.add("parameters")
 
@@ -299,9 +301,14 @@ class Manoeuvre:
             return None
         if self.t_final is None or self.t_final - t < self.options.min_remaining:
             return None
-        if "target" in self._pending or "parameters" in self._pending:
+        if "target" in self._pending:
             return 0.0
-        return max(0.0, self._last_obstacle_request_t + self.options.replan_period - t)
+        waits = []
+        if "parameters" in self._pending:
+            waits.append(max(0.0, self._parameters_retry_t - t))
+        if "obstacles" in self._pending:
+            waits.append(max(0.0, self._last_obstacle_request_t + self.options.replan_period - t))
+        return min(waits, default=0.0)
 
     def next_request(self, t: float) -> PlanRequest | None:
         """The problem to solve now, if a replan is due at time ``t`` (state: the current one).
@@ -366,7 +373,12 @@ class Manoeuvre:
         return True
 
     def fail(self, request: PlanRequest, message: str) -> None:
-        """The solve of ``request`` failed: keep the last good plan, remember why."""
+        """The solve of ``request`` failed: keep the last good plan, remember why.
+
+        It is retried at the replan rate (``replan_period`` after the failed request): for an
+        obstacle change while the obstacles still differ from the plan in force's, for a
+        parameter change until a plan for the new parameters is taken (or they change again).
+        """
         self._finish(request)
         self.stats.replans_failed += 1
         self.stats.last_failure = message
@@ -375,6 +387,9 @@ class Manoeuvre:
         self._planned_obstacles = dict(self.plan.request.obstacles) if self.plan is not None else {}
         if "obstacles" in request.reasons:
             self._last_obstacle_request_t = request.t_start
+        if "parameters" in request.reasons and self._hold is None:
+            self._parameters_retry_t = request.t_start + self.options.replan_period
+            self._pending.add("parameters")
         self.set_obstacles(self.obstacles, self._obstacles_t)
 
     def _finish(self, request: PlanRequest) -> None:
@@ -642,11 +657,14 @@ def judge_uncertified(
     result: SolveResult,
     plan: Plan | None,
     remainder: Certificate | None,
+    candidate: Certificate | None = None,
 ) -> Verdict:
     """Keep the plan in force or fly the new one, for a replan whose plan is not certified.
 
     ``remainder`` is the certificate of the rest of ``plan`` (:func:`remaining_trajectory`
-    from the current time) against ``request.scenario``: the current obstacles and bounds.
+    from the current time) against ``request.scenario``: the current obstacles and bounds;
+    ``candidate`` that of the rest of the new plan from the same time (default: its whole
+    certificate), so that the two are compared over what is left to fly.
     It is ``None`` when there is no plan in force or that plan is for another target; the
     new plan is then flown. Otherwise the plan in force is kept while its rest meets (3)–(6)
     (the new problem may be feasible and the solve have stalled, or the target set be out of
@@ -657,7 +675,11 @@ def judge_uncertified(
     cut = ", cut off by its time limit" if result.details.get("time_limit_reached") else ""
     head = f"plan {request.id} not certified{cut} ({_first_failure(result.certificate)})"
     if plan is None or remainder is None:
-        why = "no plan in force" if plan is None else f"plan {plan.request.id} in force is for another target"
+        why = (
+            "no plan in force"
+            if plan is None
+            else f"plan {plan.request.id} in force is for another target or unchecked"
+        )
         return Verdict(True, "ERROR", f"{head}; flying it ({why}): {_what_it_misses(result.certificate)}")
     old = plan.request.id
     if meets_constraints(remainder):
@@ -667,10 +689,9 @@ def judge_uncertified(
             f"{head}; keeping plan {old}, whose rest still meets (3)-(6) for the current obstacles",
         )
     broken = f"the rest of plan {old} breaks (3)-(6) for the current obstacles ({_first_failure(remainder)})"
-    if worst_violation(result.certificate) <= worst_violation(remainder):
-        return Verdict(
-            True, "ERROR", f"{head}; flying it, since {broken}: {_what_it_misses(result.certificate)}"
-        )
+    new = candidate if candidate is not None else result.certificate
+    if worst_violation(new) <= worst_violation(remainder):
+        return Verdict(True, "ERROR", f"{head}; flying it, since {broken}: {_what_it_misses(new)}")
     return Verdict(
         False, "ERROR", f"{head}; keeping plan {old} although {broken}: the new plan breaks them more"
     )

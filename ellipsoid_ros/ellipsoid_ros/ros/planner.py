@@ -386,6 +386,7 @@ class PlannerNode(Node):
         self._last_solve: dict[str, Any] = {}
         # The verdict on the last replan that did not certify, until a certified plan is swapped in.
         self._verdict: Verdict | None = None
+        self._verdict_reasons: tuple[str, ...] = ()  # of the request it judged
         self._verdict_logged: tuple[bool, str, int] | None = None
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
         self._measured_at = -math.inf
@@ -519,6 +520,20 @@ class PlannerNode(Node):
         }
         if self.manoeuvre.set_obstacles(obstacles, self._obstacles_time):
             self._obstacle_change_at = time.monotonic()
+        else:
+            self._obstacles_back()
+
+    def _obstacles_back(self) -> None:
+        """The obstacles are the plan in force's again (call under the lock).
+
+        A verdict that kept that plan against other obstacles no longer applies, and the plan's
+        own certificate does again.
+        """
+        plan, verdict = self.manoeuvre.plan, self._verdict
+        if plan is None or verdict is None or verdict.fly_new or self._verdict_reasons != ("obstacles",):
+            return
+        self._verdict = None
+        self._certificates[plan.request.id] = plan.result.certificate
 
     def _on_obstacles(self, msg: MarkerArray) -> None:
         try:
@@ -672,16 +687,18 @@ class PlannerNode(Node):
                         )
                 elif verdict is not None and not verdict.fly_new:
                     self.manoeuvre.fail(request, verdict.message)
-                    self._report(verdict)
+                    self._report(verdict, request.reasons)
                     kept = self.manoeuvre.plan
                     if kept is not None and remainder is not None:
                         # The plan in force, as checked now: its rest against the current obstacles.
                         self._certificates[kept.request.id] = remainder
+                    if "obstacles" not in self.manoeuvre.pending:
+                        self._obstacles_back()  # they went back to the plan's while this solve ran
                 else:
                     accepted = self.manoeuvre.accept(request, result)
                     if accepted:
                         if verdict is not None:
-                            self._report(verdict)
+                            self._report(verdict, request.reasons)
                         else:
                             self._verdict = None  # certified, or the paper method's (certified after)
                         late = self._now() - request.t_final
@@ -711,32 +728,41 @@ class PlannerNode(Node):
         limit = self.config.solve_time_limit
         return left if limit <= 0.0 else min(limit, left)
 
-    def _judge(self, request: PlanRequest, result: Any) -> tuple[Verdict, Any]:
+    def _judge(self, request: PlanRequest, result: Any) -> tuple[Verdict | None, Any]:
         """Keep the plan in force or fly ``result``, whose plan is not certified.
 
         The rest of the plan in force, from the current time, is certified against the
         request's problem (its obstacles and bounds) in the solver process, and
-        :func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified` decides. Returns the verdict
-        and that certificate (``None`` without a plan in force for the same target).
+        :func:`~ellipsoid_ros.core.manoeuvre.judge_uncertified` decides (against the new plan's
+        rest from the same time). Returns the verdict and that certificate (``None`` without a
+        plan in force for the same target); no verdict when the target changed during the
+        solve (:meth:`Manoeuvre.accept` then discards the result).
         """
         with self._lock:
             plan = self.manoeuvre.plan
             now = self.manoeuvre.t
-        remainder = None
+            if request.target_version != self.manoeuvre.target_version:
+                return None, None  # a new target came in meanwhile: the result is discarded anyway
+        remainder = candidate = None
         if plan is not None and plan.request.target_version == request.target_version:
-            rest = remaining_trajectory(plan.result.trajectory, now)
-            outcome, value = self._run(certify_job, request.scenario, rest)
-            if outcome == "ok":
-                remainder = value
-            elif not self._stop:
-                self.get_logger().warning(
-                    f"check of plan {plan.request.id} against replan {request.id} failed: {value}"
-                )
-        return judge_uncertified(request, result, plan, remainder), remainder
+            remainder = self._certify_rest(plan.result.trajectory, now, request, f"plan {plan.request.id}")
+            candidate = self._certify_rest(result.trajectory, now, request, f"plan {request.id}")
+        return judge_uncertified(request, result, plan, remainder, candidate), remainder
 
-    def _report(self, verdict: Verdict) -> None:
+    def _certify_rest(self, trajectory: Any, t: float, request: PlanRequest, what: str) -> Any:
+        """Certificate of ``trajectory`` from the step that holds at ``t``, against ``request``'s problem."""
+        outcome, value = self._run(certify_job, request.scenario, remaining_trajectory(trajectory, t))
+        if outcome == "ok":
+            return value
+        if not self._stop:
+            self.get_logger().warning(
+                f"check of the rest of {what} against replan {request.id} failed: {value}"
+            )
+        return None
+
+    def _report(self, verdict: Verdict, reasons: tuple[str, ...]) -> None:
         """Hold ``verdict`` for the diagnostics and log it once per kind and plan (call under the lock)."""
-        self._verdict = verdict
+        self._verdict, self._verdict_reasons = verdict, reasons
         plan = self.manoeuvre.plan
         key = (verdict.fly_new, verdict.level, plan.request.id if plan is not None else -1)
         if key == self._verdict_logged:
@@ -992,6 +1018,7 @@ class PlannerNode(Node):
                 "replans_discarded": m.stats.replans_discarded,
                 "last_failure": m.stats.last_failure,
                 "uncertified_replan": self._verdict.message if self._verdict is not None else "",
+                "uncertified_replan_level": self._verdict.level if self._verdict is not None else "",
                 "last_solve_ok": self._last_solve.get("ok", ""),
                 "last_solve_time_s": self._last_solve.get("solve_time_s", math.nan),
                 "use_feedback": self.config.use_feedback,
@@ -1026,16 +1053,18 @@ class PlannerNode(Node):
 
     def status(self, values: Mapping[str, Any]) -> tuple[str, str]:
         """The diagnostics level (``OK``, ``WARN``, ``ERROR``) and message for :meth:`diagnostics_values`."""
-        m = self.manoeuvre
-        verdict = self._verdict
-        if m.phase is Phase.PLANNING and m.stats.replans_failed:
-            level, message = "ERROR", f"no plan: {m.stats.last_failure}"
-        elif verdict is not None and verdict.level == "ERROR":
-            level, message = "ERROR", verdict.message
-        elif self._last_solve.get("ok") is False:
-            level, message = "WARN", f"last replan failed, keeping the last good plan: {m.stats.last_failure}"
-        elif verdict is not None:
-            level, message = verdict.level, verdict.message
+        verdict_level, verdict = values["uncertified_replan_level"], values["uncertified_replan"]
+        if values["phase"] == Phase.PLANNING.value and values["replans_failed"]:
+            level, message = "ERROR", f"no plan: {values['last_failure']}"
+        elif verdict_level == "ERROR":
+            level, message = "ERROR", verdict
+        elif values["last_solve_ok"] is False:
+            level, message = (
+                "WARN",
+                f"last replan failed, keeping the last good plan: {values['last_failure']}",
+            )
+        elif verdict:
+            level, message = verdict_level, verdict
         elif values["certificate"] == "done" and values["certified"] is False:
             level, message = "WARN", f"{values['phase']}: plan not certified"
         else:
