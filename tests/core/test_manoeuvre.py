@@ -317,6 +317,11 @@ def test_a_failed_parameter_replan_is_retried_at_the_replan_rate_until_a_plan_is
     assert m.seconds_until_request(1.1) is None  # taken: nothing pending
     m.set_problem(m.base.replace(weights=dataclasses.replace(m.base.weights, alpha=6.0)))
     assert m.seconds_until_request(1.1) == 0.0  # a new change goes at once
+    during = m.next_request(1.1)
+    assert during is not None
+    m.set_problem(m.base.replace(weights=dataclasses.replace(m.base.weights, alpha=7.0)))  # while it solves
+    m.fail(during, "not certified")
+    assert m.seconds_until_request(1.2) == 0.0  # the newer change is not held back by that failure
 
 
 class GridPolicy:

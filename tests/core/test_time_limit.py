@@ -6,6 +6,7 @@ solve's set-up time stops it before its first iteration, which is deterministic.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -103,6 +104,30 @@ def test_out_of_time_the_attempt_that_breaks_the_constraints_least_is_returned()
     picked = _out_of_time_result(barely, [further, barely], opts)
     np.testing.assert_array_equal(picked.trajectory.U, further.trajectory.U)
     assert picked.iterations == further.iterations + barely.iterations
-    assert picked.message == f"{further.message}; time limit of {TINY:g} s reached"
+    assert picked.message == (
+        f"{further.message}; time limit of {TINY:g} s reached "
+        "(the point of attempt 1 of 2, which breaks (3)-(6) least)"
+    )
+    assert picked.details["attempts"] == 2 and picked.details["returned_attempt"] == 1
     kept = _out_of_time_result(further, [barely, further], opts)  # the last is the better: kept
     np.testing.assert_array_equal(kept.trajectory.U, further.trajectory.U)
+
+
+def test_out_of_time_a_certified_result_is_never_swapped_for_one_that_misses_the_target() -> None:
+    from ellipsoid_ros.core.ilqr import ConstrainedOptions, _out_of_time_result
+
+    scenario = load_scenario(SCENARIOS / "paper_obstacle.yaml")
+    done = solve_constrained(scenario)
+    assert done.certificate.certified
+    inside = dataclasses.replace(  # certified, within the tolerance but not exactly 0
+        done,
+        certificate=dataclasses.replace(
+            done.certificate, max_violation={**done.certificate.max_violation, "obstacle": 1e-7}
+        ),
+    )
+    clear = dataclasses.replace(  # nothing violated, the target missed
+        done,
+        certificate=dataclasses.replace(done.certificate, certified=False, reached_target=False),
+    )
+    picked = _out_of_time_result(inside, [clear, inside], ConstrainedOptions(time_limit=1.0))
+    assert picked.certificate is inside.certificate and "attempt" not in picked.message

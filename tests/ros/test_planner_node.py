@@ -269,6 +269,8 @@ def test_a_replan_that_does_not_certify_keeps_the_plan_in_force_while_its_rest_h
         assert values["uncertified_replan"].startswith("plan 1 not certified (stalled (test))")
         assert "keeping plan 0, whose rest still meets (3)-(6)" in values["uncertified_replan"]
         assert node.status(values) == ("WARN", values["uncertified_replan"])
+        node._on_obstacles(obstacle_set((-3.0, 5.0, 0.3)))  # the same set again (publishers repeat it)
+        assert node.diagnostics_values()["uncertified_replan"]  # still not the kept plan's obstacles
 
         node._on_obstacles(obstacle_set())  # back to the first plan's obstacles: the verdict is void
         deadline = time.monotonic() + 60.0

@@ -1715,7 +1715,8 @@ def solve_constrained(
         initial guess was nudged off an obstacle, and to which side, see Notes),
         ``"warm_multipliers_abandoned_after"`` / ``"warm_start_abandoned_after"`` /
         ``"other_side_after"`` (iterations of an attempt given up for the next one),
-        ``"time_limit_reached"`` (the solve stopped by ``time_limit``, unconverged) and, when the
+        ``"time_limit_reached"`` (the solve stopped by ``time_limit``, unconverged; with
+        ``"attempts"`` and ``"returned_attempt"`` when an earlier attempt's point is returned) and, when the
         target set could not be met and the plan without it is returned, ``"first_attempt"``.
         ``"multipliers"`` maps each constraint kind of :data:`KINDS` present to its
         multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
@@ -1801,24 +1802,36 @@ class _Clock:
 def _out_of_time_result(
     result: SolveResult, attempts: list[SolveResult], opts: ConstrainedOptions
 ) -> SolveResult:
-    """The result of a solve the time limit stopped: of ``result`` and the ``attempts`` made, the one
-    that breaks (3)–(6) least (``result`` on a tie; the last attempt may have barely started), with
-    the iterations and time of all the attempts."""
+    """The result of a solve the time limit stopped.
 
-    def worst(r: SolveResult) -> float:
-        return max((float(v) for v in r.certificate.max_violation.values()), default=0.0)
+    ``result`` unless it is not certified and one of the ``attempts`` made breaks (3)–(6) less
+    (the last attempt may have barely started when the time ran out); then that attempt, with the
+    iterations and time of all of them and the keys of the attempts given up, and the message
+    says which attempt it is.
+    """
 
-    best = min(attempts, key=worst, default=result)
-    if worst(best) < worst(result):
+    def rank(r: SolveResult) -> tuple[bool, float, bool]:
+        worst = max((float(v) for v in r.certificate.max_violation.values()), default=0.0)
+        return (not r.certificate.certified, worst, not r.certificate.reached_target)
+
+    note = f"time limit of {opts.time_limit:g} s reached"
+    best = min(attempts, key=rank, default=result)
+    if not result.certificate.certified and rank(best) < rank(result):
+        number = attempts.index(best) + 1
+        details = dict(best.details)
+        for key in ("warm_multipliers_abandoned_after", "warm_start_abandoned_after", "other_side_after"):
+            if key in result.details:
+                details[key] = result.details[key]
+        details["attempts"] = len(attempts)
+        details["returned_attempt"] = number
         result = dataclasses.replace(
             best,
             iterations=sum(r.iterations for r in attempts),
             solve_time_s=sum(r.solve_time_s for r in attempts),
-            details={**best.details, "attempts": len(attempts)},
+            details=details,
         )
-    return dataclasses.replace(
-        result, message=f"{result.message}; time limit of {opts.time_limit:g} s reached"
-    )
+        note += f" (the point of attempt {number} of {len(attempts)}, which breaks (3)-(6) least)"
+    return dataclasses.replace(result, message=f"{result.message}; {note}")
 
 
 def _solve_with_fallbacks(
@@ -2120,7 +2133,7 @@ def _solve(
             for kind in P.kinds
             if viol[kind] > accept and viol[kind] > 0.25 * previous_viol.get(kind, math.inf)
         ]
-        if clock.expired():
+        if iterations < limit and outer < opts.max_outer and clock.expired():  # else it ends anyway
             timed_out = True
             break
         budget = min(opts.newton_steps, limit - iterations)

@@ -214,6 +214,8 @@ class Manoeuvre:
         self._planned_obstacles: dict[ObstacleKey, Obstacle] = {}
         self._last_obstacle_request_t = -math.inf
         self._parameters_retry_t = -math.inf  # a failed parameter replan is retried from then on
+        self._problem_version = 0  # set_problem calls, so a failure does not delay a newer change
+        self._requested_problem_version = 0
         self._next_id = 0
         self._in_flight: PlanRequest | None = None
         self._hold: tuple[FloatArray, FloatArray] | None = None
@@ -275,6 +277,7 @@ class Manoeuvre:
         self.base = base
         self._discretized.clear()
         self._parameters_retry_t = -math.inf
+        self._problem_version += 1
         if self.target is not None and self._hold is None:
             self._pending.add("parameters")
 
@@ -353,6 +356,7 @@ class Manoeuvre:
         if "obstacles" in reasons:
             self._last_obstacle_request_t = t
         self._in_flight = request
+        self._requested_problem_version = self._problem_version
         self.stats.replans_requested += 1
         for reason in reasons:
             self.stats.reasons[reason] = self.stats.reasons.get(reason, 0) + 1
@@ -388,7 +392,8 @@ class Manoeuvre:
         if "obstacles" in request.reasons:
             self._last_obstacle_request_t = request.t_start
         if "parameters" in request.reasons and self._hold is None:
-            self._parameters_retry_t = request.t_start + self.options.replan_period
+            if self._problem_version == self._requested_problem_version:  # else a newer change is pending
+                self._parameters_retry_t = request.t_start + self.options.replan_period
             self._pending.add("parameters")
         self.set_obstacles(self.obstacles, self._obstacles_t)
 

@@ -65,6 +65,7 @@ from ..core.manoeuvre import (
     Verdict,
     judge_uncertified,
     remaining_trajectory,
+    same_obstacles,
 )
 from ..core.scenario import METHODS, Constraints, Obstacle, Scenario, Target, Weights, load_scenario
 from ..core.solve import solve
@@ -520,17 +521,18 @@ class PlannerNode(Node):
         }
         if self.manoeuvre.set_obstacles(obstacles, self._obstacles_time):
             self._obstacle_change_at = time.monotonic()
-        else:
-            self._obstacles_back()
+        self._obstacles_back()
 
     def _obstacles_back(self) -> None:
-        """The obstacles are the plan in force's again (call under the lock).
-
-        A verdict that kept that plan against other obstacles no longer applies, and the plan's
-        own certificate does again.
+        """If the obstacles are the plan in force's again (call under the lock): a verdict that kept
+        that plan against other obstacles no longer applies, and the plan's own certificate does again.
         """
         plan, verdict = self.manoeuvre.plan, self._verdict
         if plan is None or verdict is None or verdict.fly_new or self._verdict_reasons != ("obstacles",):
+            return
+        if not same_obstacles(
+            plan.request.obstacles, self.manoeuvre.obstacles, self.config.geometry_tolerance
+        ):
             return
         self._verdict = None
         self._certificates[plan.request.id] = plan.result.certificate
@@ -692,8 +694,7 @@ class PlannerNode(Node):
                     if kept is not None and remainder is not None:
                         # The plan in force, as checked now: its rest against the current obstacles.
                         self._certificates[kept.request.id] = remainder
-                    if "obstacles" not in self.manoeuvre.pending:
-                        self._obstacles_back()  # they went back to the plan's while this solve ran
+                    self._obstacles_back()  # they may have gone back to the plan's while this solve ran
                 else:
                     accepted = self.manoeuvre.accept(request, result)
                     if accepted:
