@@ -82,7 +82,7 @@ from .constraints import (
 from .cost import sampled_cost
 from .dynamics import discretize
 from .errors import ScenarioError
-from .results import Certificate, Policy, SolveResult, Trajectory
+from .results import Certificate, Policy, SolveResult, Trajectory, worst_violation
 from .scenario import Scenario
 from .validation import FloatArray
 
@@ -1811,8 +1811,8 @@ def _out_of_time_result(
     """
 
     def rank(r: SolveResult) -> tuple[bool, float, bool]:
-        worst = max((float(v) for v in r.certificate.max_violation.values()), default=0.0)
-        return (not r.certificate.certified, worst, not r.certificate.reached_target)
+        c = r.certificate
+        return (not c.certified, worst_violation(c), not c.reached_target)
 
     note = f"time limit of {opts.time_limit:g} s reached"
     best = min(attempts, key=rank, default=result)

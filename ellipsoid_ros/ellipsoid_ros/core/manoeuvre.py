@@ -39,7 +39,7 @@ import numpy as np
 
 from .dynamics import discretize, step_exact
 from .ellipsoid import configuration_from_shape
-from .results import CONSTRAINT_KEYS, Certificate, SolveResult, Trajectory
+from .results import Certificate, SolveResult, Trajectory, worst_violation
 from .scenario import Obstacle, Scenario, Target
 from .validation import FloatArray
 
@@ -637,11 +637,6 @@ def remaining_trajectory(trajectory: Trajectory, t: float) -> Trajectory:
     )
 
 
-def worst_violation(certificate: Certificate) -> float:
-    """The largest violation of (3)–(6) in ``certificate`` (0 when all hold; the target set aside)."""
-    return max((float(certificate.max_violation[key]) for key in CONSTRAINT_KEYS), default=0.0)
-
-
 def meets_constraints(certificate: Certificate) -> bool:
     """Whether (3)–(6) hold to the certificate's tolerance (the target set aside)."""
     return worst_violation(certificate) <= certificate.tolerance
@@ -667,11 +662,11 @@ def judge_uncertified(
     """Keep the plan in force or fly the new one, for a replan whose plan is not certified.
 
     ``remainder`` is the certificate of the rest of ``plan`` (:func:`remaining_trajectory`
-    from the current time) against ``request.scenario``: the current obstacles and bounds;
-    ``candidate`` that of the rest of the new plan from the same time (default: its whole
-    certificate), so that the two are compared over what is left to fly.
-    It is ``None`` when there is no plan in force or that plan is for another target; the
-    new plan is then flown. Otherwise the plan in force is kept while its rest meets (3)–(6)
+    from the current time) against ``request.scenario``: the current obstacles and bounds.
+    It is ``None`` when there is no plan in force, that plan is for another target, or the
+    check failed; the new plan is then flown. ``candidate`` is the certificate of the rest of
+    the new plan from the same time (default: its whole certificate), so that the two are
+    compared over what is left to fly. Otherwise the plan in force is kept while its rest meets (3)–(6)
     (the new problem may be feasible and the solve have stalled, or the target set be out of
     reach while the old path still is clear). When it does not, the one of the two plans with
     the smaller largest violation of (3)–(6) is flown (the new one on a tie, so a new plan

@@ -81,6 +81,11 @@ class Certificate:
     failures: tuple[str, ...] = ()
 
 
+def worst_violation(certificate: Certificate) -> float:
+    """The largest violation of (3)–(6) in ``certificate`` (0 when all hold; the target set aside)."""
+    return max((float(certificate.max_violation[key]) for key in CONSTRAINT_KEYS), default=0.0)
+
+
 class Policy(Protocol):
     """A feedback law: the controls at time ``t`` from state ``(q, X)``."""
 
