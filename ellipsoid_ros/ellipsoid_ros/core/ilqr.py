@@ -205,13 +205,13 @@ class ConstrainedOptions:
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
-        where it is and returns that point (or, if a fallback attempt was under way, the
-        attempt's point that breaks (3)–(6) least), with its gains and its certificate (which
+        where it is and returns that point (or, if it is not certified, the point of the
+        attempts made that breaks (3)–(6) least), with its gains and its certificate (which
         may still certify it: a feasible point need not be optimal), ``converged=False`` and
         ``details["time_limit_reached"]`` (true only when the limit stopped the solve); no
-        fallback attempt starts after it. So a solve
-        can overrun the limit by one iteration, the Newton steps of one outer iteration (up to
-        ``newton_steps`` models) and the certificate.
+        fallback attempt starts after it. So a solve can overrun the limit by its set-up, one
+        iteration or the Newton steps of one outer iteration (up to ``newton_steps`` models),
+        and the final gains and certificate.
     """
 
     tolerance: float = 1e-6
