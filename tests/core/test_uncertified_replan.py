@@ -8,6 +8,7 @@ first plan is judged by the exact certificate against the replan's problem.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +135,20 @@ def test_a_replan_cut_off_by_its_time_limit_says_so(first: tuple[Scenario, Solve
     assert new.details["time_limit_reached"] and meets_constraints(remainder)
     assert not verdict.fly_new and verdict.message.startswith(
         "plan 1 not certified, cut off by its time limit ("
+    )
+
+
+def test_a_kept_plan_that_misses_the_target_set_is_said_loudly(first: tuple[Scenario, SolveResult]) -> None:
+    """The plan in force was itself flown without reaching the target set (an earlier verdict)."""
+    request, plan, now = replan(first, ball(np.array([-3.0, 5.0]), 0.3, "far"))
+    new = solve_constrained(request.scenario, max_iterations=1)
+    remainder = certify(request.scenario, remaining_trajectory(plan.result.trajectory, now))
+    assert meets_constraints(remainder) and remainder.reached_target
+    missed = dataclasses.replace(remainder, certified=False, reached_target=False)
+    verdict = judge_uncertified(request, new, plan, missed)
+    assert not verdict.fly_new and verdict.level == "ERROR"
+    assert verdict.message.endswith(
+        "keeping plan 0, whose rest meets (3)-(6) for the current obstacles but misses the target set"
     )
 
 

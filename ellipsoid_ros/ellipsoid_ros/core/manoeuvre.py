@@ -616,9 +616,10 @@ class Verdict:
     fly_new : bool
         Swap in the new plan (else keep the plan in force and count the replan as failed).
     level : str
-        ``"WARN"`` when the plan in force is kept because its rest still meets (3)–(6);
-        ``"ERROR"`` otherwise: the plan flown is not certified for the current problem
-        (it breaks (3)–(6), or misses the target set), and the planner says so loudly.
+        ``"WARN"`` when the plan in force is kept because its rest is still certified (it
+        meets (3)–(6) and reaches the target set); ``"ERROR"`` otherwise: the plan flown is
+        not certified for the current problem (it breaks (3)–(6), or misses the target set),
+        and the planner says so loudly.
     message : str
         One line: which plan is flown and why.
     """
@@ -683,10 +684,17 @@ def judge_uncertified(
         return Verdict(True, "ERROR", f"{head}; flying it ({why}): {_what_it_misses(result.certificate)}")
     old = plan.request.id
     if meets_constraints(remainder):
-        return Verdict(
+        if remainder.reached_target:
+            return Verdict(
+                False,
+                "WARN",
+                f"{head}; keeping plan {old}, whose rest still meets (3)-(6) for the current obstacles",
+            )
+        return Verdict(  # as when the plan in force was itself flown without reaching the target set
             False,
-            "WARN",
-            f"{head}; keeping plan {old}, whose rest still meets (3)-(6) for the current obstacles",
+            "ERROR",
+            f"{head}; keeping plan {old}, whose rest meets (3)-(6) for the current obstacles but "
+            "misses the target set",
         )
     broken = f"the rest of plan {old} breaks (3)-(6) for the current obstacles ({_first_failure(remainder)})"
     new = candidate if candidate is not None else result.certificate
