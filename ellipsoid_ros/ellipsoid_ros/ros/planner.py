@@ -64,6 +64,7 @@ from ..core.manoeuvre import (
     PlanRequest,
     Verdict,
     judge_uncertified,
+    meets_constraints,
     remaining_trajectory,
     same_obstacles,
 )
@@ -747,7 +748,9 @@ class PlannerNode(Node):
         remainder = candidate = None
         if plan is not None and plan.request.target_version == request.target_version:
             remainder = self._certify_rest(plan.result.trajectory, now, request, f"plan {plan.request.id}")
-            candidate = self._certify_rest(result.trajectory, now, request, f"plan {request.id}")
+            if remainder is not None and not meets_constraints(remainder):
+                # Only then are the two compared: the new plan's rest from the same time.
+                candidate = self._certify_rest(result.trajectory, now, request, f"plan {request.id}")
         return judge_uncertified(request, result, plan, remainder, candidate), remainder
 
     def _certify_rest(self, trajectory: Any, t: float, request: PlanRequest, what: str) -> Any:
