@@ -79,3 +79,62 @@ def test_largest_eigenvalue_matches_lapack_including_repeated_ones(rng: np.rando
     np.testing.assert_allclose(
         batched.largest_eigenvalue(S), np.linalg.eigvalsh(S)[:, -1], rtol=0, atol=1e-13
     )
+
+
+def plain_sweep(F: np.ndarray, e: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    x = np.empty((e.shape[0] + 1, e.shape[1]))
+    x[0] = x0
+    for k in range(e.shape[0]):
+        x[k + 1] = F[k] @ x[k] + e[k]
+    return x
+
+
+@pytest.mark.parametrize("N", [1, 2, 7, 64, 100])
+def test_prefix_compose_gives_every_composition(rng: np.random.Generator, N: int) -> None:
+    M = 0.3 * rng.normal(size=(N, 3, 3))
+    b = rng.normal(size=(N, 3, 2))
+    Ms, bs = batched.prefix_compose(M, b)
+    acc_M, acc_b = np.eye(3), np.zeros((3, 2))
+    for k in range(N):
+        acc_M, acc_b = M[k] @ acc_M, M[k] @ acc_b + b[k]
+        np.testing.assert_allclose(Ms[k], acc_M, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(bs[k], acc_b, rtol=0, atol=1e-13)
+
+
+def test_affine_sweep_equals_the_step_by_step_loop(rng: np.random.Generator) -> None:
+    N, n = 100, 6
+    F = np.eye(n) + 0.05 * rng.normal(size=(N, n, n))
+    e = rng.normal(size=(N, n))
+    x0 = rng.normal(size=n)
+    x = batched.affine_sweep(F, e, x0)
+    expected = plain_sweep(F, e, x0)
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+def test_affine_sweep_steps_one_by_one_when_the_scan_breaks_the_steps(
+    rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A scan whose result does not satisfy every step (here: one made 1e-11 off) is not used."""
+    N, n = 40, 4
+    F = np.eye(n) + 0.1 * rng.normal(size=(N, n, n))
+    e = rng.normal(size=(N, n))
+    x0 = rng.normal(size=n)
+    real = batched.prefix_compose
+
+    def off(M: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Ms, bs = real(M, b)
+        return Ms, bs * (1.0 + 1e-11)
+
+    monkeypatch.setattr(batched, "prefix_compose", off)
+    x = batched.affine_sweep(F, e, x0)
+    assert np.array_equal(x, plain_sweep_out(F, e, x0))  # the plain loop's result, to the bit
+
+
+def plain_sweep_out(F: np.ndarray, e: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """:func:`plain_sweep` with the products written as :func:`.batched.affine_sweep`'s loop does."""
+    x = np.empty((e.shape[0] + 1, e.shape[1]))
+    x[0] = x0
+    for k in range(e.shape[0]):
+        np.matmul(F[k], x[k], out=x[k + 1])
+        x[k + 1] += e[k]
+    return x

@@ -209,8 +209,9 @@ def test_three_dimensions_with_a_rectangular_B() -> None:
 def constrained_3d_with_a_ball_beside_the_path() -> Scenario:
     """``constrained_3d`` with a ball of radius 0.15 beside the straight path (the bench's added obstacle).
 
-    Feasible (a warm start from the solution without the ball certifies it), but the cold start's
-    tie-break sends the path to the side where the container, held at ``r_min``, stalls.
+    Feasible (a warm start from the solution without the ball certifies it); the cold start's
+    tie-break sends the path to the side where the container is held at ``r_min``: a hard solve
+    that stalls there, or converges slowly, depending on the last bits of the arithmetic.
     """
     base = scenario("constrained_3d")
     ball = Obstacle(
@@ -233,14 +234,43 @@ def test_the_other_side_of_the_tie_break_is_the_mirror_nudge() -> None:
     assert np.allclose(other - w, -(chosen - w), rtol=0.0, atol=1e-12)
 
 
-def test_a_cold_start_stalled_on_the_chosen_side_is_solved_from_the_other() -> None:
-    sc = constrained_3d_with_a_ball_beside_the_path()
+def test_a_cold_start_stalled_on_the_chosen_side_is_solved_from_the_other(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The fallback order: chosen side, again without the target set, then the other side.
+
+    Which problems stall is a matter of rounding (the 3-D ball case below stalls on the chosen
+    side, or converges there, as the last bits of the Newton steps change), so the stall is
+    stood in for: the attempts on the chosen side are solved for real and then reported as not
+    converged. The other side is a real, certified solve.
+    """
+    sc = scenario("paper_obstacle")
+    real_solve = ilqr._solve
+    calls: list[tuple[bool, bool]] = []
+
+    def chosen_side_stalls(
+        scenario: Scenario, opts: ilqr.ConstrainedOptions, *args: object, **kwargs: object
+    ) -> SolveResult:
+        other_side = bool(kwargs.get("other_side", False))
+        calls.append((other_side, opts.enforce_target))
+        result = real_solve(scenario, opts, *args, **kwargs)  # type: ignore[arg-type]
+        if other_side:
+            return result
+        stalled = dataclasses.replace(result.certificate, certified=False, failures=("stalled",))
+        return dataclasses.replace(result, converged=False, certificate=stalled)
+
+    monkeypatch.setattr(ilqr, "_solve", chosen_side_stalls)
     result = solve_constrained(sc)
-    # The chosen side stalled with and without the target set (two attempts), the other certified.
+    assert calls == [(False, True), (False, False), (True, True)]
     assert result.details["nudge"] == "other side"
     assert result.details["other_side_after"] > 0
     assert result.details["target_enforced"]
     assert_safe(sc, result)
+
+
+def test_the_3d_ball_case_is_certified_from_a_cold_start() -> None:
+    sc = constrained_3d_with_a_ball_beside_the_path()
+    assert_safe(sc, solve_constrained(sc))
 
 
 def random_scenario(

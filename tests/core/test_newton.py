@@ -76,12 +76,30 @@ def test_lq_responses_apply_the_inverse_of_the_dense_hessian() -> None:
     M = 4
     Rz = rng.normal(size=(P.N + 1, P.nz, M))
     Rw = rng.normal(size=(P.N, P.nw, M))
-    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
-    # The linear terms in w: r_w plus the state terms carried through the dynamics.
-    r = Rw.reshape(P.N * P.nw, M) + np.einsum("kzw,kzm->wm", Gz, Rz)
+    extended = ilqr._backward(P, der, 0.0, (Rz, Rw))
+    assert extended is not None
+    # The extra terms leave the model's own gains as they are (to rounding).
+    assert np.allclose(extended.K, bw.K, rtol=1e-12, atol=1e-12 * np.abs(bw.K).max())
+    assert np.allclose(extended.d, bw.d, rtol=1e-12, atol=1e-12 * np.abs(bw.d).max())
+    dz, dw = ilqr._lq_responses(P, extended)
+    assert dz.shape == (P.N + 1, P.nz, M + 1) and dw.shape == (P.N, P.nw, M + 1)
+    # Column 0 answers the model's own gradient, the others the extra terms. The linear terms in
+    # w: r_w plus the state terms carried through the dynamics.
+    Rz_all = np.concatenate([der.lz[:, :, None], Rz], axis=2)
+    Rw_all = np.concatenate([der.lw[:, :, None], Rw], axis=2)
+    r = Rw_all.reshape(P.N * P.nw, M + 1) + np.einsum("kzw,kzm->wm", Gz, Rz_all)
     expected = -np.linalg.solve(H, r)
-    assert np.allclose(dw.reshape(P.N * P.nw, M), expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    assert np.allclose(
+        dw.reshape(P.N * P.nw, M + 1), expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max()
+    )
     assert np.allclose(dz, np.einsum("kzw,wm->kzm", Gz, expected), atol=1e-9 * np.abs(dz).max())
+
+
+def test_extra_linear_terms_need_the_unregularised_model() -> None:
+    P, der, _ = model_at(scenario("paper_obstacle", steps=12))
+    extra = (np.zeros((P.N + 1, P.nz, 1)), np.zeros((P.N, P.nw, 1)))
+    with pytest.raises(ValueError, match="unregularised"):
+        ilqr._backward(P, der, 1e-3, extra)
 
 
 def brute_force_qp(H: np.ndarray, g: np.ndarray, J: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -132,16 +150,10 @@ def correction_inputs(
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
     rows = ilqr._active_rows(P, z, w, values, mult)
     assert rows.c.size > 0
-    _, bw = ilqr._newton_model(P, z, w, values, mult)
+    _, bw = ilqr._newton_model(P, z, w, values, mult, ilqr._row_terms(P, rows))
     assert bw is not None
     M = rows.c.size
-    Rz = np.zeros((P.N + 1, P.nz, M + 1))
-    Rw = np.zeros((P.N, P.nw, M + 1))
-    cols = np.arange(1, M + 1)
-    Rz[rows.stage, :, cols] = rows.a[:, : P.nz]
-    inner = rows.stage < P.N
-    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, P.nz :]
-    dz, dw = ilqr._lq_responses(P, bw, Rz, Rw)
+    dz, dw = ilqr._lq_responses(P, bw)
     Y = np.zeros((P.N + 1, P.nz + P.nw, M + 1))
     Y[:, : P.nz] = dz
     Y[: P.N, P.nz :] = dw

@@ -15,7 +15,18 @@ import numpy as np
 
 from .validation import FloatArray
 
-__all__ = ["LOOP_MAX", "apply", "det", "gram", "inverse", "largest_eigenvalue", "matvec", "outer_products"]
+__all__ = [
+    "LOOP_MAX",
+    "affine_sweep",
+    "apply",
+    "det",
+    "gram",
+    "inverse",
+    "largest_eigenvalue",
+    "matvec",
+    "outer_products",
+    "prefix_compose",
+]
 
 #: The largest ``n`` written as loops.
 LOOP_MAX = 4
@@ -120,3 +131,51 @@ def largest_eigenvalue(S: FloatArray) -> FloatArray:
         b = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
         return np.asarray(0.5 * (S[:, 0, 0] + S[:, 1, 1]) + np.hypot(half, b), dtype=np.float64)
     return np.asarray(np.linalg.eigvalsh(S)[:, -1], dtype=np.float64)
+
+
+def prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """For ``f_k(x) = M_k x + b_k`` the compositions ``f_k ∘ … ∘ f_0`` of every ``k`` (Hillis–Steele).
+
+    ``M (N, ..., n, n)``, ``b (N, ..., n, c)``; ``⌈log₂ N⌉`` batched products instead of ``N``.
+    """
+    N, n = M.shape[0], M.shape[-1]
+    cur = np.concatenate([M, b], axis=-1)
+    nxt = np.empty_like(cur)
+    d = 1
+    while d < N:
+        np.matmul(cur[d:, ..., :n], cur[: N - d], out=nxt[d:])
+        nxt[d:, ..., n:] += cur[d:, ..., n:]
+        nxt[:d] = cur[:d]
+        cur, nxt = nxt, cur
+        d *= 2
+    return cur[..., :n], cur[..., n:]
+
+
+#: :func:`affine_sweep` keeps its scan when every step holds to this, relative to the step's terms.
+SWEEP_RTOL = 1e-13
+
+
+def affine_sweep(F: FloatArray, e: FloatArray, x0: FloatArray) -> FloatArray:
+    """``x_0 = x0``, ``x_{k+1} = F_k x_k + e_k`` for ``F (N, n, n)``, ``e (N, n)``: ``x (N + 1, n)``.
+
+    By :func:`prefix_compose`, kept if every step holds to :data:`SWEEP_RTOL` relative to its
+    own terms (``max(1, ‖x_k‖∞, ‖x_{k+1}‖∞, ‖e_k‖∞)``); else (a loop so unstable, or so
+    transiently growing, that the products' rounding shows) the plain loop, one step after
+    the other.
+    """
+    N, n = e.shape
+    x = np.empty((N + 1, n))
+    x[0] = x0
+    with np.errstate(all="ignore"):
+        Ms, bs = prefix_compose(F, e[:, :, None])
+        np.matmul(Ms, x0, out=x[1:])
+        x[1:] += bs[:, :, 0]
+        residual = np.abs(x[1:] - np.matmul(F, x[:-1, :, None])[:, :, 0] - e).max(axis=1)
+        size = np.abs(x).max(axis=1)
+        scale = np.maximum(np.maximum(size[:-1], size[1:]), np.maximum(np.abs(e).max(axis=1), 1.0))
+        if bool(np.all(residual <= SWEEP_RTOL * scale)):  # (False for NaN: the loop then says it)
+            return x
+    for k in range(N):
+        np.matmul(F[k], x[k], out=x[k + 1])
+        x[k + 1] += e[k]
+    return x

@@ -68,7 +68,7 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack, solve_triangular
 from scipy.optimize import nnls
 
-from .batched import apply, det, outer_products
+from .batched import affine_sweep, apply, det, outer_products
 from .blas import limited_threads
 from .certificate import certify, unchecked_certificate
 from .constraints import (
@@ -989,42 +989,67 @@ class _Backward:
     dV1: float
     dV2: float
     Qww: FloatArray | None = None  # (N, nw, nw), with the regularisation
+    #: ``(N, nw, 1 + c)``: the feed-forward ``d`` and those of the ``c`` extra linear terms (the
+    #: ``D_k`` of :func:`_lq_responses`), when :func:`_backward` was given any.
+    D: FloatArray | None = None
 
 
-def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
+def _backward(
+    P: _Problem,
+    der: _Derivatives,
+    reg: float,
+    extra: tuple[FloatArray, FloatArray] | None = None,
+) -> _Backward | None:
     """Riccati-like recursion of iLQR with regularisation ``reg`` on ``Q_ww``; None if not PD.
 
     Each step works on the augmented stage matrix ``[[Q_ww, Q_wz, Q_w], [Q_zw, Q_zz, Q_z]]``
     (``w`` first), formed with one product through ``[ℬ_d 𝒜_d]``; the gains come from one
     Cholesky solve (LAPACK ``posv``) and the value update from one more product, using
     ``Q_ww S + [Q_wz Q_w] = −reg S`` for ``S = [K d]``.
+
+    ``extra = (Rz (N + 1, nz, c), Rw (N, nw, c))`` (only with ``reg = 0``): ``c`` more linear
+    terms, swept beside ``(l_z, l_w)`` as more columns of the same solves (their ``V_z`` are the
+    ``v_k`` of :func:`_lq_responses`); their feed-forwards are returned in ``D``.
     """
     N, nz, nw = P.N, P.nz, P.nw
     ny = nz + nw
+    c = 0 if extra is None else extra[0].shape[2]
+    if c and reg:
+        raise ValueError("_backward: extra linear terms need the unregularised model (reg = 0)")
     AB = np.hstack([P.Bz, P.Az])  # (nz, ny), w first
     ABt = np.ascontiguousarray(AB.T)
     AB1 = np.zeros((nz + 1, ny + 1))
     AB1[:nz, :ny] = AB
     AB1[nz, ny] = 1.0
-    L = np.empty((N, ny, ny + 1))
+    L = np.empty((N, ny, ny + 1 + c))
     L[:, :nw, :nw] = der.lww
     L[:, :nw, nw:ny] = der.lwz
     L[:, :nw, ny] = der.lw
     L[:, nw:, :nw] = np.swapaxes(der.lwz, 1, 2)
     L[:, nw:, nw:ny] = der.lzz[:N]
     L[:, nw:, ny] = der.lz[:N]
-    S_all = np.empty((N, nw, nz + 1))  # [K d], negated in the loop
-    Qa_all = np.empty((N, ny, ny + 1))  # the stage matrices; rows w: [Q_ww Q_wz Q_w]
-    V_all = np.empty((N + 1, nz, nz + 1))  # [V_zz V_z]
+    S_all = np.empty((N, nw, nz + 1 + c))  # [K d D], negated in the loop
+    Qa_all = np.empty((N, ny, ny + 1 + c))  # the stage matrices; rows w: [Q_ww Q_wz Q_w]
+    V_all = np.empty((N + 1, nz, nz + 1 + c))  # [V_zz V_z v]
     V = V_all[N]
     V[:, :nz] = der.lzz[N]
     V[:, nz] = der.lz[N]
+    T = np.empty((nz, ny + 1 + c))  # [V_zz [ℬ 𝒜] | V_z v] of the step after
+    if extra is not None:
+        L[:, :nw, ny + 1 :] = extra[1]
+        L[:, nw:, ny + 1 :] = extra[0][:N]
+        V[:, nz + 1 :] = extra[0][N]
     reg_w = reg * np.eye(nw)
     posv = _POSV
     # Every product writes into its place in the stacks (each numpy call costs microseconds).
     for k in range(N - 1, -1, -1):
         Qa = Qa_all[k]
-        np.matmul(ABt, V @ AB1, out=Qa)
+        if c:
+            np.matmul(V[:, :nz], AB, out=T[:, :ny])
+            T[:, ny:] = V[:, nz:]
+            np.matmul(ABt, T, out=Qa)
+        else:
+            np.matmul(ABt, V @ AB1, out=Qa)
         Qa += L[k]
         H = Qa[:nw, :nw] + reg_w if reg else Qa[:nw, :nw]
         _, sol, info = posv(H, Qa[:nw, nw:])
@@ -1058,30 +1083,28 @@ def _backward(P: _Problem, der: _Derivatives, reg: float) -> _Backward | None:
         dV1=dV1,
         dV2=dV2,
         Qww=Qww + reg * np.eye(nw) if reg else Qww,
+        D=np.ascontiguousarray(S_all[:, :, nz:]) if c else None,
     )
 
 
 def _rollout(P: _Problem, z: FloatArray, w: FloatArray, bw: _Backward) -> tuple[FloatArray, FloatArray]:
-    """The full step of ``bw`` in closed loop from ``(z, w)`` (the line search scales it: it is linear)."""
-    N = P.N
-    z_new = np.empty_like(z)
-    w_new = np.empty_like(w)
-    z_new[0] = P.z0
-    Az, Bz = P.Az, P.Bz
+    """The full step of ``bw`` in closed loop from ``(z, w)`` (the line search scales it: it is linear).
+
+    ``w_k = w_k + d_k + K_k (z'_k − z_k)``, so ``z'_{k+1} = (𝒜 + ℬK_k) z'_k + ℬ (w_k + d_k − K_k z_k)``:
+    one affine recursion, swept by :func:`.batched.affine_sweep`.
+    """
+    K = bw.K
     w_ff = w + bw.d
-    for k in range(N):
-        wk = w_ff[k] + bw.K[k] @ (z_new[k] - z[k])
-        w_new[k] = wk
-        z_new[k + 1] = Az @ z_new[k] + Bz @ wk
+    F = P.Az + np.matmul(P.Bz, K)
+    e = (w_ff - np.matmul(K, z[:-1, :, None])[:, :, 0]) @ P.Bz.T
+    z_new = affine_sweep(F, e, P.z0)
+    w_new = w_ff + np.matmul(K, (z_new[:-1] - z[:-1])[:, :, None])[:, :, 0]
     return z_new, w_new
 
 
 def _simulate(P: _Problem, w: FloatArray) -> FloatArray:
-    z = np.empty((P.N + 1, P.nz))
-    z[0] = P.z0
-    for k in range(P.N):
-        z[k + 1] = P.Az @ z[k] + P.Bz @ w[k]
-    return z
+    """The states of the controls ``w`` from ``z_0`` (:func:`.batched.affine_sweep`)."""
+    return affine_sweep(np.broadcast_to(P.Az, (P.N, P.nz, P.nz)), w @ P.Bz.T, P.z0)
 
 
 # --------------------------------------------------------------------------- active-set Newton steps
@@ -1091,9 +1114,10 @@ _NEWTON_MAX_ROWS = 600
 
 #: A full Newton step at most this long (relative to the controls) settles the steps...
 _NEWTON_SETTLED = 1e-6
-#: ...as does one at most ``[0]`` long and at most ``[1]`` times the previous full step (the
-#: convergence is then visibly superlinear: the next step would be of the order of its square).
-_NEWTON_SUPERLINEAR = (1e-4, 0.1)
+#: ...as does one at most ``[0]`` long and at most ``[1]`` times the previous full step: the
+#: convergence is then visibly superlinear, and the next step would be of the order of its
+#: square, at most ``_NEWTON_SETTLED``.
+_NEWTON_SUPERLINEAR = (math.sqrt(_NEWTON_SETTLED), 0.1)
 
 
 @dataclass
@@ -1194,36 +1218,35 @@ def _set_multipliers(mult: _Multipliers, rows: _Rows, lam: FloatArray) -> None:
             setattr(mult, kind, np.asarray(float(lam[first])))
 
 
-def _lq_responses(
-    P: _Problem, bw: _Backward, Rz: FloatArray, Rw: FloatArray
-) -> tuple[FloatArray, FloatArray]:
+def _row_terms(P: _Problem, rows: _Rows) -> tuple[FloatArray, FloatArray]:
+    """The rows' gradients as linear terms for :func:`_backward`: ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``."""
+    N, nz, M = P.N, P.nz, rows.c.size
+    Rz = np.zeros((N + 1, nz, M))
+    Rw = np.zeros((N, P.nw, M))
+    cols = np.arange(M)
+    Rz[rows.stage, :, cols] = rows.a[:, :nz]
+    inner = rows.stage < N
+    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, nz:]
+    return Rz, Rw
+
+
+def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     """Minimisers of the backward pass's quadratic model with other linear terms, many at once.
 
-    ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``: column ``j`` is a linear term; returns the
-    minimising ``δz (N + 1, nz, M)`` (``δz_0 = 0``) and ``δw (N, nw, M)``. The model's Hessian
-    and gains are those of ``bw`` (which must be unregularised): ``δw_k = D_k + K_k δz_k`` with
+    ``bw`` is an unregularised :func:`_backward` given ``extra = (Rz, Rw)`` (``c`` columns): its
+    ``D`` holds ``D_k`` for the model's own gradient (column 0) and for each extra term, with
     ``D_k = −Q_ww⁻¹ (r_w + ℬᵀ v_{k+1})`` and ``v_k = r_z + 𝒜ᵀ v_{k+1} + K_kᵀ (r_w + ℬᵀ v_{k+1})``
-    (as ``K_kᵀ Q_ww = −Q_zw``), swept as ``v_k = (r_z + K_kᵀ r_w) + (𝒜 + ℬ K_k)ᵀ v_{k+1}``.
+    (as ``K_kᵀ Q_ww = −Q_zw``), the sweep that :func:`_backward` runs for ``(l_z, l_w)``. Returns
+    the minimising ``δz (N + 1, nz, 1 + c)`` (``δz_0 = 0``) and ``δw (N, nw, 1 + c)``, with
+    ``δw_k = D_k + K_k δz_k`` and ``δz_{k+1} = (𝒜 + ℬ K_k) δz_k + ℬ D_k``.
     """
-    assert bw.Qww is not None
+    assert bw.D is not None
     N, nz = P.N, P.nz
-    M = Rz.shape[2]
-    Az, Bz = P.Az, P.Bz
     K = bw.K
-    KT = np.swapaxes(K, 1, 2)
-    # Backward: v_k = (r_z + Kᵀ r_w)_k + (𝒜 + ℬ K_k)ᵀ v_{k+1}, one product per step.
-    Phi = np.ascontiguousarray(np.swapaxes(Az + np.matmul(Bz, K), 1, 2))  # (N, nz, nz)
-    rho = Rz[:N] + np.matmul(KT, Rw)
-    v_all = np.empty((N + 1, nz, M))
-    v_all[N] = Rz[N]
-    for k in range(N - 1, -1, -1):
-        np.matmul(Phi[k], v_all[k + 1], out=v_all[k])
-        v_all[k] += rho[k]
-    D = -np.matmul(np.linalg.inv(bw.Qww), Rw + np.matmul(Bz.T, v_all[1:]))
-    # Forward: δz_{k+1} = (𝒜 + ℬ K_k) δz_k + ℬ D_k, one product per step.
-    F = np.swapaxes(Phi, 1, 2)
-    E = np.matmul(Bz, D)
-    dz = np.empty((N + 1, nz, M))
+    D = bw.D
+    F = P.Az + np.matmul(P.Bz, K)
+    E = np.matmul(P.Bz, D)
+    dz = np.empty((N + 1, nz, D.shape[2]))
     dz[0] = 0.0
     for k in range(N):
         np.matmul(F[k], dz[k], out=dz[k + 1])
@@ -1261,9 +1284,14 @@ def _total_violation(P: _Problem, v: _Values) -> float:
 
 
 def _newton_model(
-    P: _Problem, z: FloatArray, w: FloatArray, values: _Values, mult: _Multipliers
+    P: _Problem,
+    z: FloatArray,
+    w: FloatArray,
+    values: _Values,
+    mult: _Multipliers,
+    extra: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[_Derivatives, _Backward | None]:
-    """The Newton steps' quadratic model and its (unregularised) backward pass.
+    """The Newton steps' quadratic model and its (unregularised) backward pass, with ``extra``.
 
     The whole curvature of the clearance and of ``−σmin`` (:func:`_derivatives` with
     ``exact``). At the low penalties the Newton steps leave, that model's backward pass is
@@ -1276,12 +1304,12 @@ def _newton_model(
     model = dataclasses.replace(mult, rho=dict(mult.rho))
     for _ in range(4):
         der = _derivatives(P, z, w, values, model, exact=True)
-        bw = _backward(P, der, 0.0)
+        bw = _backward(P, der, 0.0, extra)
         if bw is not None:
             return der, bw
         model.rho = {kind: 100.0 * rho for kind, rho in model.rho.items()}
     der = _derivatives(P, z, w, values, mult)
-    return der, _backward(P, der, 0.0)
+    return der, _backward(P, der, 0.0, extra)
 
 
 def _second_order_correction(
@@ -1338,7 +1366,8 @@ def _newton_steps(
     constraints ``c + J δ ≤ 0`` of the augmented Lagrangian's active set (violated or carrying
     a multiplier), the others left out:
 
-    - ``H⁻¹`` applied to ``g`` and to every row of ``J`` is one batched Riccati sweep
+    - ``H⁻¹`` applied to ``g`` and to every row of ``J`` is the model's own backward pass, with
+      the rows as more linear terms (more columns of the same solves), and one forward sweep
       (:func:`_lq_responses`), which gives the small dense ``G = J H⁻¹ Jᵀ``;
     - the multipliers ``μ ≥ 0`` come from the dual, a non-negative least-squares problem
       (:func:`_qp_multipliers`), and the step is ``δ = −H⁻¹ (g + Jᵀ (μ − λ))``.
@@ -1382,18 +1411,10 @@ def _newton_steps(
         if M == 0 or M > _NEWTON_MAX_ROWS:
             break
         passes += 1
-        der, bw = _newton_model(P, z, w, values, mult)
+        _, bw = _newton_model(P, z, w, values, mult, _row_terms(P, rows))
         if bw is None:
             break
-        Rz = np.zeros((N + 1, nz, M + 1))
-        Rw = np.zeros((N, nw, M + 1))
-        Rz[:, :, 0] = der.lz
-        Rw[:, :, 0] = der.lw
-        cols = np.arange(1, M + 1)
-        Rz[rows.stage, :, cols] = rows.a[:, :nz]
-        inner = rows.stage < N
-        Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, nz:]
-        dz, dw = _lq_responses(P, bw, Rz, Rw)
+        dz, dw = _lq_responses(P, bw)
         Y = np.zeros((N + 1, ny, M + 1))
         Y[:, :nz] = dz
         Y[:N, nz:] = dw

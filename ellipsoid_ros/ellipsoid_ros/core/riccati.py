@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from .batched import prefix_compose
 from .certificate import certify, unchecked_certificate
 from .cost import sampled_cost
 from .dynamics import discretize, vectorized_system
@@ -468,21 +469,6 @@ def _discretize_cached(A: FloatArray, B: FloatArray, h: float) -> tuple[FloatArr
                 _DISCRETIZATIONS.pop(next(iter(_DISCRETIZATIONS)))
             _DISCRETIZATIONS[key] = hit
     return hit
-
-
-def _prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """For ``f_k(x) = M_k x + b_k`` the compositions ``f_k ∘ … ∘ f_0`` of every ``k`` (Hillis–Steele)."""
-    N, n = M.shape[0], M.shape[-1]
-    cur = np.concatenate([M, b], axis=-1)
-    nxt = np.empty_like(cur)
-    d = 1
-    while d < N:
-        np.matmul(cur[d:, ..., :n], cur[: N - d], out=nxt[d:])
-        nxt[d:, ..., n:] += cur[d:, ..., n:]
-        nxt[:d] = cur[:d]
-        cur, nxt = nxt, cur
-        d *= 2
-    return cur[..., :n], cur[..., n:]
 
 
 # 2×2 and 3×3 adjugates as gathers from the row-major entries: adj_flat = M[a]·M[b] − M[c]·M[d].
@@ -1135,7 +1121,7 @@ def _rollout(data: _Data, sw: _Sweep | _Scan) -> Trajectory:
     F, e = sw.F, sw.e
     with np.errstate(all="ignore"):
         # Y_{k+1} = F_k Y_k + e_k for all k at once (prefix scan), kept if it satisfies every step.
-        Ms, bs = _prefix_compose(F, e)
+        Ms, bs = prefix_compose(F, e)
         Y[1:] = Ms @ Y[0] + bs
         residual = Y[1:] - (F @ Y[:-1] + e)
         scale = float(np.max(np.abs(Y)))
