@@ -138,3 +138,28 @@ def plain_sweep_out(F: np.ndarray, e: np.ndarray, x0: np.ndarray) -> np.ndarray:
         np.matmul(F[k], x[k], out=x[k + 1])
         x[k + 1] += e[k]
     return x
+
+
+def test_symmetric_eigenvalues_3_match_lapack(rng: np.random.Generator) -> None:
+    A = rng.normal(size=(500, 3, 3))
+    S = A @ np.swapaxes(A, 1, 2)  # positive semi-definite, as Q = X Xᵀ
+    S[:100] = A[:100] + np.swapaxes(A[:100], 1, 2)  # indefinite too
+    lam = batched.symmetric_eigenvalues_3(S)
+    scale = np.abs(S).max(axis=(1, 2))[:, None]
+    assert np.all(np.abs(lam - np.linalg.eigvalsh(S)) <= 1e-12 * scale)
+    assert np.all(np.diff(lam, axis=1) >= 0.0)
+
+
+def test_symmetric_eigenvalues_3_next_to_repeated_ones(rng: np.random.Generator) -> None:
+    """Double and triple eigenvalues (rotated balls, discs, needles): within a few 1e-8 ‖S‖, as documented."""
+    R, _ = np.linalg.qr(rng.normal(size=(300, 3, 3)))
+    spectra = np.empty((300, 3))
+    spectra[:100] = [0.09, 0.09, 0.09]  # a ball
+    spectra[100:200] = [0.01, 0.25, 0.25]  # a disc
+    spectra[200:] = [0.04, 0.04, 0.36 + 1e-9]  # a needle, nearly a double eigenvalue
+    S = R @ (spectra[:, :, None] * np.swapaxes(R, 1, 2))
+    lam = batched.symmetric_eigenvalues_3(S)
+    assert np.all(np.isfinite(lam))
+    assert np.all(np.abs(lam - np.linalg.eigvalsh(S)) <= 3e-8 * np.abs(S).max(axis=(1, 2))[:, None])
+    exact = batched.symmetric_eigenvalues_3(np.tile(0.3 * np.eye(3), (4, 1, 1)))  # p = 0 exactly
+    np.testing.assert_allclose(exact, 0.3, rtol=0, atol=1e-15)

@@ -735,3 +735,21 @@ def test_warm_start_options_are_validated(paper_scenario: Scenario) -> None:
     for name in ("complementarity_tolerance", "warm_multiplier_violation"):
         with pytest.raises(ScenarioError, match=name):
             solve_constrained(paper_scenario, **{name: -1.0})
+
+
+def test_3d_eigenvalues_are_lapacks_where_a_size_bound_is_near() -> None:
+    """The closed form screens; where a size bound is within the screen, LAPACK's to the bit."""
+    sc = scenario("constrained_3d")
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    assert {"size_max", "size_min"} <= set(P.kinds)
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(400, 3, 3)) * 0.25
+    Q = X @ np.swapaxes(X, 1, 2)
+    lam = ilqr._eigenvalues(P, Q)
+    ref = np.linalg.eigvalsh(Q)
+    c_max = (ref[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
+    c_min = P.r_min - np.sqrt(np.maximum(ref[:, 0], 0.0)) + P.margin
+    near = np.maximum(c_max, c_min) > -0.9 * ilqr._SIZE_SCREEN
+    assert near.any() and (~near).any()
+    assert np.array_equal(lam[near], ref[near])
+    np.testing.assert_allclose(lam, ref, rtol=0, atol=3e-8 * np.abs(Q).max())

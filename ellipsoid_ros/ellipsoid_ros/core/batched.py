@@ -26,6 +26,7 @@ __all__ = [
     "matvec",
     "outer_products",
     "prefix_compose",
+    "symmetric_eigenvalues_3",
 ]
 
 #: The largest ``n`` written as loops.
@@ -131,6 +132,33 @@ def largest_eigenvalue(S: FloatArray) -> FloatArray:
         b = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
         return np.asarray(0.5 * (S[:, 0, 0] + S[:, 1, 1]) + np.hypot(half, b), dtype=np.float64)
     return np.asarray(np.linalg.eigvalsh(S)[:, -1], dtype=np.float64)
+
+
+def symmetric_eigenvalues_3(S: FloatArray) -> FloatArray:
+    """Eigenvalues (ascending) of each symmetric ``S (K, 3, 3)``, in closed form (trigonometric).
+
+    From the characteristic polynomial of ``(S − q I) / p`` (``q`` the mean eigenvalue, ``p`` their
+    spread), so a few vector operations over the stack instead of one LAPACK call per matrix.
+    Exact to rounding for separated eigenvalues; next to a double one the ``arccos`` costs
+    accuracy, up to a few ``1e-8 ‖S‖`` (the square root of the rounding), where LAPACK keeps
+    ``1e-16 ‖S‖``: a screen, for sorting out matrices whose eigenvalues are far from a bound.
+    """
+    a, b, c = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
+    d = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+    e = 0.5 * (S[:, 1, 2] + S[:, 2, 1])
+    f = 0.5 * (S[:, 0, 2] + S[:, 2, 0])
+    q = (a + b + c) / 3.0
+    aa, bb, cc = a - q, b - q, c - q
+    p = np.sqrt((aa * aa + bb * bb + cc * cc + 2.0 * (d * d + e * e + f * f)) / 6.0)
+    det_shifted = aa * (bb * cc - e * e) - d * (d * cc - e * f) + f * (d * e - bb * f)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(p > 0.0, det_shifted / (2.0 * p * p * p), 0.0)
+    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
+    out = np.empty((S.shape[0], 3))
+    out[:, 2] = q + 2.0 * p * np.cos(phi)
+    out[:, 0] = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    out[:, 1] = 3.0 * q - out[:, 0] - out[:, 2]
+    return out
 
 
 def prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:

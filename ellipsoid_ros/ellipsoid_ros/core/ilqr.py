@@ -68,7 +68,7 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack, solve_triangular
 from scipy.optimize import nnls
 
-from .batched import affine_sweep, apply, det, outer_products
+from .batched import affine_sweep, apply, det, outer_products, symmetric_eigenvalues_3
 from .blas import limited_threads
 from .certificate import certify, unchecked_certificate
 from .constraints import (
@@ -516,17 +516,21 @@ class _Values:
     sigma: FloatArray  # (C, n) singular values of X (ascending), sqrt of the eigenvalues of Q
     oriented: bool  # det X > 0 at every check point (the shape factor never degenerates)
     #: Eigenvectors of ``Q`` (left singular vectors of ``X``), ``(C, n, n)``: given in 2-D (closed
-    #: form), else computed by :attr:`V` when first asked (line searches never ask).
+    #: form), else computed by :meth:`eigenvectors_at` for the points asked (line searches never
+    #: ask, the derivatives ask at the points where a size bound is active or has a multiplier).
     eigenvectors: FloatArray | None = None
     Qc: FloatArray | None = None  # (C, n, n) X Xᵀ at the check points
 
-    @property
-    def V(self) -> FloatArray:
-        """``(C, n, n)`` eigenvectors of ``Q`` (ascending eigenvalues, as ``np.linalg.eigh``)."""
-        if self.eigenvectors is None:
-            assert self.Qc is not None
-            self.eigenvectors = _symmetric_eigen(self.Qc)[1]
-        return self.eigenvectors
+    def eigenvectors_at(self, points: np.ndarray) -> FloatArray:
+        """``(len(points), n, n)`` eigenvectors of ``Q`` at ``points`` (ascending, as ``np.linalg.eigh``).
+
+        The same numbers as for the whole stack (``eigh`` works matrix by matrix).
+        """
+        if self.eigenvectors is not None:
+            chosen: FloatArray = self.eigenvectors[points]
+            return chosen
+        assert self.Qc is not None
+        return _symmetric_eigen(self.Qc[points])[1]
 
     def violations(self, P: _Problem) -> dict[str, float]:
         return {
@@ -610,6 +614,33 @@ def _obstacle_forms(l: FloatArray, Q_b: FloatArray) -> FloatArray:
 _FAR = 0.25
 
 
+#: Size-bound values (length units) above ``−_SIZE_SCREEN`` get LAPACK's eigenvalues in 3-D.
+_SIZE_SCREEN = 1e-3
+
+
+def _eigenvalues(P: _Problem, Q: FloatArray) -> FloatArray:
+    """Eigenvalues (ascending) of the check points' ``Q (K, n, n)``, exact where a size bound is near.
+
+    In 3-D the closed form (:func:`.batched.symmetric_eigenvalues_3`, good to a few
+    ``1e-8 ‖Q‖``) screens every point, and LAPACK's are taken where a size bound (4), (5) is
+    within ``_SIZE_SCREEN`` of active by it (or beyond it), where the bounds are decided; further
+    inside, the closed form's values are the constraints' to far below the margin. Otherwise
+    LAPACK's for all (2-D: :func:`_values` has its own closed form).
+    """
+    if P.n != 3:
+        return np.asarray(np.linalg.eigvalsh(Q), dtype=np.float64)
+    lam = symmetric_eigenvalues_3(Q)
+    near = np.zeros(Q.shape[0], dtype=bool)
+    if "size_max" in P.kinds:
+        near |= (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin > -_SIZE_SCREEN
+    if "size_min" in P.kinds:
+        near |= P.r_min - np.sqrt(np.maximum(lam[:, 0], 0.0)) + P.margin > -_SIZE_SCREEN
+    near |= ~np.isfinite(lam).all(axis=1)
+    if np.any(near):
+        lam[near] = np.linalg.eigvalsh(Q[near])
+    return lam
+
+
 def _values(
     P: _Problem, z: FloatArray, w: FloatArray, l0: FloatArray | None, exact: BoolArray | None = None
 ) -> _Values:
@@ -620,7 +651,7 @@ def _values(
     if n == 2:
         lam_Q, V = _symmetric_eigen(Qc)
     else:
-        lam_Q, V = np.asarray(np.linalg.eigvalsh(Qc), dtype=np.float64), None
+        lam_Q, V = _eigenvalues(P, Qc), None
     if nb:
         # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
         # margin and carry no multiplier. The bound is the support function's value at the
@@ -781,18 +812,21 @@ def _clearance_gradients(l: FloatArray, Xc: FloatArray) -> FloatArray:
     return to_vector(-l, g_X)
 
 
-def _size_gradients(P: _Problem, v: _Values, kind: str) -> FloatArray:
-    """Gradients in ``z`` of the size bounds (4) (``size_max``) or (5) (``size_min``), ``(C, nz)``.
+def _size_gradients(P: _Problem, v: _Values, kind: str, points: np.ndarray, vec: FloatArray) -> FloatArray:
+    """Gradients in ``z`` of the size bounds (4) (``size_max``) or (5) (``size_min``) at ``points``.
 
+    ``vec (len(points), n)``: the unit eigenvector of ``λmax`` (4) or ``λmin`` (5) of ``Q`` there.
     (4): ``∂λmax/∂X = 2 v vᵀ X`` over ``2 r_max``; (5): ``−∂σmin/∂X = −v vᵀ X / σmin = −u vᵀ``.
+    Returns ``(len(points), nz)``.
     """
     scale: float | FloatArray
+    Xc = v.Xc[points]
     if kind == "size_max":
-        vec, sign, scale = v.V[:, :, -1], 1.0, P.r_max
+        sign, scale = 1.0, P.r_max
     else:
-        vec, sign, scale = v.V[:, :, 0], -1.0, np.maximum(v.sigma[:, 0], 1e-12)[:, None, None]
-    g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, v.Xc)[:, None, :] / scale
-    return to_vector(np.zeros((v.Xc.shape[0], P.n)), g_X)
+        sign, scale = -1.0, np.maximum(v.sigma[points, 0], 1e-12)[:, None, None]
+    g_X = sign * vec[:, :, None] * np.einsum("ka,kab->kb", vec, Xc)[:, None, :] / scale
+    return to_vector(np.zeros((points.size, P.n)), g_X)
 
 
 def _target_gradient(P: _Problem, z_N: FloatArray, kind: str) -> FloatArray:
@@ -888,8 +922,14 @@ def _derivatives(
         active = active & (valid > 0)
         if not np.any(active):
             continue
-        vec = v.V[:, :, col]
-        grads.append(_size_gradients(P, v, kind))
+        # Only where the term is active or carries a multiplier: elsewhere its gradient meets a
+        # zero dual and a zero weight, and the eigenvectors of 3-D stacks cost a LAPACK call each.
+        where = np.flatnonzero(active | (dual != 0.0))
+        vec = np.zeros((C, n))
+        vec[where] = v.eigenvectors_at(where)[:, :, col]
+        g = np.zeros((C, nz))
+        g[where] = _size_gradients(P, v, kind, where, vec[where])
+        grads.append(g)
         duals.append(dual)
         weights.append(np.where(active, rho, 0.0))
         if sign > 0:
@@ -1090,7 +1130,7 @@ def _backward(
 def _rollout(P: _Problem, z: FloatArray, w: FloatArray, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     """The full step of ``bw`` in closed loop from ``(z, w)`` (the line search scales it: it is linear).
 
-    ``w_k = w_k + d_k + K_k (z'_k − z_k)``, so ``z'_{k+1} = (𝒜 + ℬK_k) z'_k + ℬ (w_k + d_k − K_k z_k)``:
+    ``w'_k = w_k + d_k + K_k (z'_k − z_k)``, so ``z'_{k+1} = (𝒜 + ℬK_k) z'_k + ℬ (w_k + d_k − K_k z_k)``:
     one affine recursion, swept by :func:`.batched.affine_sweep`.
     """
     K = bw.K
@@ -1187,7 +1227,9 @@ def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
             active[0] = False
             points = np.flatnonzero(active)
             if points.size:
-                add(kind, (points,), *_stage_rows(P, points, _size_gradients(P, v, kind)[points]))
+                col = -1 if kind == "size_max" else 0
+                vec = v.eigenvectors_at(points)[:, :, col]
+                add(kind, (points,), *_stage_rows(P, points, _size_gradients(P, v, kind, points, vec)))
         elif kind in ("control_u", "control_U"):
             steps = np.flatnonzero(active)
             if steps.size:
@@ -2313,7 +2355,7 @@ def _state_constraint_values(
         )
         out[:, :nb] = P.delta + P.margin - sd.reshape(K, nb)
     if "size_max" in P.kinds or "size_min" in P.kinds:
-        lam = np.linalg.eigvalsh(Q)
+        lam = _eigenvalues(P, Q)
         if "size_max" in P.kinds:
             out[:, nb] = (lam[:, -1] - P.r_max**2) / (2 * P.r_max) + P.margin
         if "size_min" in P.kinds:
