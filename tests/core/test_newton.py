@@ -332,7 +332,7 @@ def test_a_rejected_newton_step_is_also_corrected_on_the_rows_it_breaks() -> Non
     """A 3-D container held at ``r_min`` past an added ball (the bench's 3-D case and its
     "obstacle added" perturbation): hundreds of near-parallel ``size_min`` rows, of which the
     QP keeps few. The correction of only those left the full steps rejected (step fractions
-    0.25 and 0.125 for ten passes, 31 iterations); with the rows the trial point breaks, 21."""
+    0.25 and 0.125 for ten passes, 31 iterations); with the rows the trial point breaks, 20."""
     sc = scenario("example_3d")
     ball = Obstacle(
         center=np.array([0.8139602149066834, 0.6860397850933169, 0.5]),
