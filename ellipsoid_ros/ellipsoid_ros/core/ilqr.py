@@ -1428,7 +1428,7 @@ def _newton_steps(
     effect), and if that is rejected, one that also corrects every row the trial point
     violates (the QP keeps few of many near-parallel rows of a long contact, and the others'
     curvature can break them: a 3-D container held at ``r_min`` past an added obstacle took
-    31 iterations without it, 21 with it); if both are rejected, the step is halved up to
+    31 iterations without it, 20 with it); if both are rejected, the step is halved up to
     three times. The multipliers
     become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
     augmented-Lagrangian loop that follows still decides convergence. Above
