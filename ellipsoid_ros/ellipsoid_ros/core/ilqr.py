@@ -186,7 +186,8 @@ class ConstrainedOptions:
         (the model it builds may take up to four backward passes); not tried with more than
         600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
-        without / with 2.9× (median; paper 20 → 6, 3-D 43 → 10), time 1.0× to 3.2×.
+        without / with 3.0× (median; paper 20 → 6, 3-D 43 → 10), time 0.9× to 2.9× (run of
+        2026-12-21).
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step. The inner iLQR loop hands over to them
@@ -200,8 +201,9 @@ class ConstrainedOptions:
         matrices are small, and with OpenBLAS's default of one thread per core a busy core
         makes its larger calls wait: measured (``make bench``, "Busy machine" in
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
-        cores busy took 206 ms with one thread and 326 ms with OpenBLAS's default (medians);
-        on the idle machine 194 and 192 ms.
+        cores busy took 261 ms with one thread and 569 ms with OpenBLAS's default (medians,
+        run of 2026-12-21; 206 and 326 ms in that of 2026-12-18); on the idle machine 237
+        and 253 ms (194 and 192 ms).
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
