@@ -259,13 +259,13 @@ def test_rows_stalled_at_rounding_stop_without_losing_accuracy(monkeypatch: pyte
     d = rng.standard_normal((K, 3))
     d *= rng.uniform(0.05, 0.6, (K, 1)) / np.linalg.norm(d, axis=1, keepdims=True)
     evaluations = {"count": 0}
-    support_terms = constraints._support_terms
+    support_terms = constraints._columns_terms  # one evaluation of every running row
 
     def counted(*args: np.ndarray) -> tuple[np.ndarray, ...]:
         evaluations["count"] += 1
         return support_terms(*args)
 
-    monkeypatch.setattr(constraints, "_support_terms", counted)
+    monkeypatch.setattr(constraints, "_columns_terms", counted)
     sd, _ = signed_distance_batch(d, Q, Qb)
     with_stop = evaluations["count"]
     monkeypatch.setattr(constraints, "_STALLS", 10**9)  # never stop a stalled row
@@ -273,3 +273,58 @@ def test_rows_stalled_at_rounding_stop_without_losing_accuracy(monkeypatch: pyte
     sd_all, _ = signed_distance_batch(d, Q, Qb)
     assert np.max(np.abs(sd - sd_all)) <= 1e-12
     assert with_stop < 0.5 * evaluations["count"]
+
+
+def test_largest_tangent_eigenvalue_of_the_sphere_hessian() -> None:
+    """``H = T S Tᵀ − σ l lᵀ`` (``T`` an orthonormal basis of the tangent space of ``l``): in 3-D the
+    closed form from ``tr H`` and ``det H`` is the largest eigenvalue of ``S``; beyond, the largest of
+    all (``−σ`` where every eigenvalue of ``S`` is below it)."""
+    rng = np.random.default_rng(11)
+    for n in (3, 4):
+        K = 300
+        l = rng.normal(size=(K, n))
+        l /= np.linalg.norm(l, axis=1, keepdims=True)
+        basis = np.linalg.qr(np.concatenate([l[:, :, None], rng.normal(size=(K, n, n - 1))], axis=2))[0]
+        T = basis[:, :, 1:]  # orthogonal to l
+        S = rng.normal(size=(K, n - 1, n - 1)) * rng.uniform(0.01, 10.0, size=(K, 1, 1))
+        S = 0.5 * (S + np.swapaxes(S, 1, 2))
+        sigma = rng.uniform(0.5, 20.0, size=K)
+        H = T @ S @ np.swapaxes(T, 1, 2) - sigma[:, None, None] * l[:, :, None] * l[:, None, :]
+        top = constraints._largest_tangent_eigenvalue(np.moveaxis(H, 0, 2), sigma)
+        expected = np.linalg.eigvalsh(S)[:, -1]
+        if n > 3:
+            expected = np.maximum(expected, -sigma)
+        size = np.abs(np.linalg.eigvalsh(S)).max(axis=1) + sigma
+        assert np.all(np.abs(top - expected) <= 1e-6 * size), n
+
+
+def test_signed_distance_batch_reports_the_value_at_the_direction_it_returns() -> None:
+    """3-D and 4-D, apart, overlapping and squashed: ``sd`` is ``f(l)`` at the returned unit ``l``
+    (to rounding), never below the value at either start, and for balls the gap."""
+    rng = np.random.default_rng(12)
+    for n in (3, 4):
+        K = 240
+        Q = np.array([random_spd(rng, n, 0.05, 0.8) for _ in range(K)])
+        Q[:40] = np.array([random_spd(rng, n, 1e-6, 0.5) for _ in range(40)])  # squashed
+        Qb = np.array([random_spd(rng, n, 0.05, 0.8) for _ in range(K)])
+        d = rng.normal(size=(K, n)) * rng.uniform(0.05, 2.5, size=(K, 1))  # many overlap
+        l0 = rng.normal(size=(K, n))
+        sd, l = signed_distance_batch(d, Q, Qb, l0)
+        assert np.allclose(np.linalg.norm(l, axis=1), 1.0, atol=1e-12)
+        f_at = constraints._support_terms(l, d, Q, Qb)[0]
+        scale = 1.0 + np.linalg.norm(d, axis=1)
+        assert np.all(np.abs(sd - f_at) <= 1e-13 * scale), n
+        along = d / np.linalg.norm(d, axis=1, keepdims=True)
+        unit0 = l0 / np.linalg.norm(l0, axis=1, keepdims=True)
+        for start in (along, unit0):
+            assert np.all(sd >= constraints._support_terms(start, d, Q, Qb)[0] - 1e-13 * scale), n
+        assert np.any(sd < 0.0) and np.any(sd > 0.0)
+    balls_d = rng.normal(size=(20, 4)) * 3.0
+    radii = rng.uniform(0.1, 0.4, size=(20, 2))
+    eye = np.eye(4)
+    sd, l = signed_distance_batch(
+        balls_d, radii[:, 0, None, None] ** 2 * eye, radii[:, 1, None, None] ** 2 * eye, -balls_d
+    )
+    gap = np.linalg.norm(balls_d, axis=1) - radii.sum(axis=1)
+    assert np.allclose(sd, gap, atol=1e-12)
+    assert np.allclose(l, balls_d / np.linalg.norm(balls_d, axis=1, keepdims=True), atol=1e-6)

@@ -43,7 +43,7 @@ def model_at(sc: Scenario) -> tuple[ilqr._Problem, ilqr._Derivatives, ilqr._Back
         value = np.asarray(base[kind], dtype=float)
         setattr(mult, kind, value[: P.C] if value.ndim and value.shape[0] > P.C else value)
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
-    der, bw = ilqr._newton_model(P, z, w, values, mult)
+    der, bw, _ = ilqr._newton_model(P, z, w, values, mult)
     assert bw is not None
     return P, der, bw
 
@@ -150,7 +150,7 @@ def correction_inputs(
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
     rows = ilqr._active_rows(P, z, w, values, mult)
     assert rows.c.size > 0
-    _, bw = ilqr._newton_model(P, z, w, values, mult, ilqr._row_terms(P, rows))
+    _, bw, _ = ilqr._newton_model(P, z, w, values, mult, ilqr._row_terms(P, rows))
     assert bw is not None
     M = rows.c.size
     dz, dw = ilqr._lq_responses(P, bw)
@@ -331,8 +331,10 @@ def test_closed_form_symmetric_eigen_agrees_with_lapack() -> None:
 def test_a_rejected_newton_step_is_also_corrected_on_the_rows_it_breaks() -> None:
     """A 3-D container held at ``r_min`` past an added ball (the bench's 3-D case and its
     "obstacle added" perturbation): hundreds of near-parallel ``size_min`` rows, of which the
-    QP keeps few. The correction of only those left the full steps rejected (step fractions
-    0.25 and 0.125 for ten passes, 31 iterations); with the rows the trial point breaks, 20."""
+    QP keeps few. With the outer loop's penalties in the Newton model, the correction of only
+    those left the full steps rejected (step fractions 0.25 and 0.125 for ten passes, 31
+    iterations), and with the rows the trial point breaks it took 20; with the model's penalties
+    at ``_NEWTON_PENALTY`` (a hundredth), 24 with or without them."""
     sc = scenario("example_3d")
     ball = Obstacle(
         center=np.array([0.8139602149066834, 0.6860397850933169, 0.5]),
@@ -368,3 +370,80 @@ def test_the_wide_correction_also_zeroes_the_broken_rows_the_qp_left_out() -> No
     kept = dataclasses.replace(values, obstacle=only_held)
     assert ilqr._second_order_correction(P, rows, rows.lam, G, dz, dw, kept, True) is None
     assert ilqr._second_order_correction(P, rows, rows.lam, G, dz, dw, kept, False) is not None
+
+
+def newton_point(
+    sc: Scenario,
+) -> tuple[ilqr._Problem, np.ndarray, np.ndarray, ilqr._Values, ilqr._Multipliers]:
+    """A point of ``sc``'s solution with its multipliers, as :func:`model_at` takes it."""
+    result = ilqr.solve_constrained(sc, certify_result=False)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    w = to_vector(result.trajectory.u, result.trajectory.U)
+    z = ilqr._simulate(P, w)
+    mult = ilqr._Multipliers.zeros(P, 10.0)
+    for kind in P.kinds:
+        value = np.asarray(result.details["multipliers"][kind], dtype=float)
+        setattr(mult, kind, value[: P.C] if value.ndim and value.shape[0] > P.C else value)
+    return P, z, w, ilqr._values(P, z, w, None, mult.obstacle > 0), mult
+
+
+def test_the_newton_model_raises_its_penalties_only_until_its_backward_pass_is_definite(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The model starts at ``_NEWTON_PENALTY`` times the outer loop's penalties, a hundredfold more
+    for each backward pass that is not positive definite, up to ``_NEWTON_PENALTY_MAX``; past that,
+    the Gauss–Newton model at the outer loop's own penalties."""
+    P, z, w, values, mult = newton_point(scenario("paper_obstacle"))
+    backward = ilqr._backward
+    seen: list[int] = []  # one entry per backward pass tried
+
+    def refusing(count: int):  # type: ignore[no-untyped-def]
+        """The backward pass, reported not positive definite for its first ``count`` calls."""
+
+        def run(P_, der, reg, extra=None):  # type: ignore[no-untyped-def]
+            seen.append(len(seen))
+            return None if len(seen) <= count else backward(P_, der, reg, extra)
+
+        return run
+
+    for refused, expected in ((0, ilqr._NEWTON_PENALTY), (2, 1e4 * ilqr._NEWTON_PENALTY)):
+        seen.clear()
+        monkeypatch.setattr(ilqr, "_backward", refusing(refused))
+        der, bw, penalty = ilqr._newton_model(P, z, w, values, mult)
+        assert bw is not None and len(seen) == refused + 1
+        assert penalty == pytest.approx(expected, rel=1e-12)
+        model = dataclasses.replace(mult, rho={k: expected * r for k, r in mult.rho.items()})
+        assert np.array_equal(der.lzz, ilqr._derivatives(P, z, w, values, model, exact=True).lzz)
+    # A later pass starts where the last one ended.
+    seen.clear()
+    monkeypatch.setattr(ilqr, "_backward", refusing(0))
+    assert ilqr._newton_model(P, z, w, values, mult, None, 1.0)[2] == 1.0
+    # Never definite: the outer loop's Gauss–Newton model, after 0.01, 1, 100, 1e4, 1e6.
+    seen.clear()
+    monkeypatch.setattr(ilqr, "_backward", refusing(5))
+    der, bw, penalty = ilqr._newton_model(P, z, w, values, mult)
+    assert bw is not None and len(seen) == 6 and penalty == ilqr._NEWTON_PENALTY
+    assert np.array_equal(der.lzz, ilqr._derivatives(P, z, w, values, mult).lzz)
+
+
+def test_low_model_penalties_save_a_newton_pass_when_an_obstacle_moves_into_the_path(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The bench's "obstacle moved 0.02 into the path" warm start of the paper scenario: dozens of
+    violated check points, of which the QP keeps ten. The outer loop's penalties in the model pull
+    all of them to equality and bend the first step (three Newton passes); at a hundredth of them
+    the first step is the QP's, and two passes settle at the same optimum."""
+    sc = scenario("paper_obstacle")
+    first = ilqr.solve_constrained(sc)
+    ob = sc.obstacles[0]
+    into = ob.center + 0.02 * np.array([1.0, -1.0]) / np.sqrt(2.0)  # towards the path (0, 0) → (4, 4)
+    moved = sc.replace(obstacles=(dataclasses.replace(ob, center=into),))
+    passes, objective = {}, {}
+    for penalty in (ilqr._NEWTON_PENALTY, 1.0):
+        monkeypatch.setattr(ilqr, "_NEWTON_PENALTY", penalty)
+        result = ilqr.solve_constrained(moved, warm_start=first)
+        assert result.certificate.certified, (penalty, result.message)
+        passes[penalty] = sum(h.get("newton_passes", 0.0) for h in result.details["history"])
+        objective[penalty] = result.details["objective"]
+    assert passes[0.01] <= 2 < passes[1.0], passes
+    assert abs(objective[0.01] - objective[1.0]) <= 1e-8 * objective[1.0]

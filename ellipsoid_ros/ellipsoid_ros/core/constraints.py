@@ -98,8 +98,9 @@ def signed_distance_batch(
     ``E(0, Q) ⊕ E(0, Q_b)``. Solved by Newton's method on the unit sphere: the
     Riemannian Hessian ``∇²f − f (I − l lᵀ)`` is negative definite on the tangent space
     whenever ``sd > 0``, where every local maximum is the global one, so the iteration
-    converges quadratically to the exact value. In the overlapping case (``sd < 0``)
-    eigenvalue clipping of that Hessian and backtracking keep it an ascent method;
+    converges quadratically to the exact value. In the overlapping case (``sd < 0``) a
+    shift that makes that Hessian negative definite (eigenvalue clipping in 2-D, where it is
+    a number) and backtracking keep it an ascent method;
     the maximum found there is a local one at worst, which under-estimates ``sd`` (the
     safe side).
 
@@ -156,9 +157,7 @@ def signed_distance_batch(
 
     if n == 2:
         return ascend_circle(l, d, Q, Qb, scale, max_iter, tol)
-    l = _ascend_sphere(l, d, Q, Qb, scale, max_iter, tol)
-    sd = _support_terms(l, d, Q, Qb)[0]
-    return sd, l
+    return _ascend_sphere(l, d, Q, Qb, scale, max_iter, tol)
 
 
 #: Consecutive stalled steps (no move or no gain beyond :data:`.ellipsoid.STALLED_STEP`) after
@@ -166,10 +165,64 @@ def signed_distance_batch(
 _STALLS = 3
 
 
+def _columns_terms(
+    l: FloatArray, d: FloatArray, QQ: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`_support_terms` with the rows as the last axis: ``l, d (n, K)``, ``QQ (2, n, n, K)``.
+
+    ``QQ`` stacks ``Q`` and ``Q_b``. Returns ``f (K,)``, ``Y = [Ql, Q_b l] (2, n, K)``, their
+    square roots ``s (2, K)`` and the Euclidean gradient ``d − Ql / s₁ − Q_b l / s₂ (n, K)``.
+    """
+    Y = QQ[:, :, 0] * l[0]
+    for j in range(1, l.shape[0]):
+        Y += QQ[:, :, j] * l[j]
+    s = np.sqrt(np.maximum((Y * l).sum(axis=1), 1e-300))
+    f = (l * d).sum(axis=0) - s[0] - s[1]
+    return f, Y, s, d - (Y / s[:, None]).sum(axis=0)
+
+
+def _solve_columns(H: FloatArray, g: FloatArray) -> FloatArray:
+    """``H_k⁻¹ g_k`` for ``H (n, n, K)``, ``g (n, K)`` (rows last); by cofactors for ``n = 3``."""
+    n = g.shape[0]
+    if n != 3:
+        out = np.linalg.solve(np.moveaxis(H, 2, 0), g.T[:, :, None])[:, :, 0].T
+        return np.asarray(out, dtype=np.float64)
+    adj = np.empty_like(H)
+    for i in range(3):
+        for j in range(3):
+            # adj[j, i] = cofactor (i, j): the rows and columns other than i and j, cyclically.
+            r0, r1, c0, c1 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+            adj[j, i] = H[r0, c0] * H[r1, c1] - H[r0, c1] * H[r1, c0]
+    det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
+    x: FloatArray = (adj * g[None]).sum(axis=1) / det
+    return x
+
+
+def _largest_tangent_eigenvalue(H: FloatArray, scale: FloatArray) -> FloatArray:
+    """The largest eigenvalue of ``H (n, n, K)`` on the tangent space of ``l``, where ``H l = −scale l``.
+
+    ``f`` is homogeneous of degree one, so ``∇²f l = 0`` and ``l`` is an eigenvector of the
+    Riemannian Hessian of :func:`_ascend_sphere` with the eigenvalue ``−scale``. For ``n = 3`` the
+    two others have the sum ``tr H + scale`` and the product ``−det H / scale`` (closed form, no
+    LAPACK call per row); for ``n > 3`` the largest of all (``−scale`` only wins when every tangent
+    eigenvalue is below it, and then no shift is due).
+    """
+    if H.shape[0] != 3:
+        return np.asarray(np.linalg.eigvalsh(np.moveaxis(H, 2, 0))[:, -1], dtype=np.float64)
+    det = (
+        H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+        - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+        + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
+    )
+    half = 0.5 * (H[0, 0] + H[1, 1] + H[2, 2] + scale)
+    top: FloatArray = half + np.sqrt(np.maximum(half * half + det / scale, 0.0))
+    return top
+
+
 def _ascend_sphere(
     l: FloatArray, d: FloatArray, Q: FloatArray, Qb: FloatArray, scale: FloatArray, max_iter: int, tol: float
-) -> FloatArray:
-    """The maximisers of :func:`signed_distance_batch` for ``n ≥ 3`` from the starting directions ``l``.
+) -> tuple[FloatArray, FloatArray]:
+    """``(f, l)``: the maxima and maximisers of :func:`signed_distance_batch` for ``n ≥ 3`` from ``l``.
 
     Newton on the unit sphere with backtracking; rows drop out when their Riemannian gradient is
     below ``tol · scale``, their line search fails or :data:`_STALLS` accepted steps in a row
@@ -177,57 +230,60 @@ def _ascend_sphere(
     by no more than that times ``scale`` (at rounding: a container squashed to a disc or a
     segment has a Hessian so large that the gradient test sits below the rounding of the
     gradient, and such a row would run all ``max_iter`` iterations, of up to 40 halvings each).
-    The rows still running are kept as their own compact arrays between iterations (gathering
-    them anew costs more than the step).
+    The arrays hold the rows along their last axis (``l (n, K)``, ``H (n, n, K)``), so that every
+    operation runs along contiguous rows of length ``K`` and the sums over the ``n`` components
+    add whole rows (numpy's reductions over a short last axis cost several times more). The rows
+    still running are kept as their own compact arrays between iterations. ``f`` is the value at
+    the returned ``l``, from the evaluation that accepted it.
     """
-    l = l.copy()
-    n = d.shape[1]
-    eye = np.eye(n)
-    active = np.arange(d.shape[0])
-    la, da, Qa, Qba, sa = l, d, Q, Qb, scale
-    stalls = np.zeros(active.size, dtype=int)  # consecutive stalled steps of each row
-    # The support terms at ``la``: those of the accepted trial points of the last line search.
-    pieces: tuple[FloatArray, ...] | None = None
+    K, n = d.shape
+    eye = np.eye(n)[:, :, None]
+    l_all = np.ascontiguousarray(l.T)  # (n, K)
+    f_all = np.empty(K)
+    QQ = np.empty((2, n, n, K))
+    QQ[0] = np.moveaxis(Q, 0, 2)
+    QQ[1] = np.moveaxis(Qb, 0, 2)
+    active = np.arange(K)
+    la, da, QQa, sa = l_all.copy(), np.ascontiguousarray(d.T), QQ, scale
+    stalls = np.zeros(K, dtype=int)  # consecutive stalled steps of each row
+    # The terms at ``la``: those of the accepted trial points of the last line search.
+    pieces = _columns_terms(la, da, QQa)
+    f_all[:] = pieces[0]
     for _ in range(max_iter):
-        if active.size == 0:
-            break
-        if pieces is None:
-            pieces = _support_terms(la, da, Qa, Qba)
-        f, Ql, Qbl, s1, s2, grad = pieces
-        g_r = grad - f[:, None] * la
-        keep = ~(np.sqrt(np.sum(g_r * g_r, axis=1)) <= tol * sa)  # (NaN rows run on, as before)
+        f, Y, s, grad = pieces
+        g_r = grad - f * la
+        keep = ~(np.sqrt((g_r * g_r).sum(axis=0)) <= tol * sa)  # (NaN rows run on, as before)
         if not keep.all():
             if not keep.any():
                 break
-            active, la, da, Qa, Qba, sa = active[keep], la[keep], da[keep], Qa[keep], Qba[keep], sa[keep]
-            f, Ql, Qbl, s1, s2, g_r = f[keep], Ql[keep], Qbl[keep], s1[keep], s2[keep], g_r[keep]
+            active, la, da, QQa, sa = active[keep], la[:, keep], da[:, keep], QQa[..., keep], sa[keep]
+            f, Y, s, g_r = f[keep], Y[..., keep], s[:, keep], g_r[:, keep]
             stalls = stalls[keep]
-        hess = (
-            (Ql[:, :, None] * Ql[:, None, :]) / (s1**3)[:, None, None]
-            - Qa / s1[:, None, None]
-            + (Qbl[:, :, None] * Qbl[:, None, :]) / (s2**3)[:, None, None]
-            - Qba / s2[:, None, None]
-        )
-        outer_l = la[:, :, None] * la[:, None, :]
-        H = hess - f[:, None, None] * (eye - outer_l) - outer_l * sa[:, None, None]
+        # ∇²f = Σ (Y Yᵀ / s³ − Q / s) over the two matrices; the Riemannian Hessian on the tangent
+        # space, with −scale along l so that H is invertible.
+        Z = Y * (s**-1.5)[:, None]
+        hess = (Z[:, :, None] * Z[:, None, :]).sum(axis=0)
+        hess -= (QQa / s[:, None, None]).sum(axis=0)
+        outer_l = la[:, None] * la[None, :]
+        H = hess - f * (eye - outer_l) - outer_l * sa
         inside = f < 0.0
         if np.any(inside):
-            # Overlap: the exact Hessian may be indefinite; clip its eigenvalues below zero.
-            e, V = np.linalg.eigh(H[inside])
-            e = np.minimum(e, -1e-8 * sa[inside, None])
-            H[inside] = (V * e[:, None, :]) @ np.swapaxes(V, 1, 2)
-        step = -matvec(inverse(H), g_r)  # (cofactors for 3 × 3: numpy's batched solve is slower here)
-        step -= np.sum(step * la, axis=1)[:, None] * la
-        snorm = np.sqrt(np.sum(step * step, axis=1))
-        step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))[:, None]
+            # Overlap: the exact Hessian may be indefinite; shift its tangent block below zero.
+            Hi, li, si = H[..., inside], la[:, inside], sa[inside]
+            shift = np.maximum(_largest_tangent_eigenvalue(Hi, si) + 1e-8 * si, 0.0)
+            H[..., inside] = Hi - shift * (eye - li[:, None] * li[None, :])
+        step = -_solve_columns(H, g_r)
+        step -= (step * la).sum(axis=0) * la
+        snorm = np.sqrt((step * step).sum(axis=0))
+        step *= np.minimum(1.0, 0.5 / np.maximum(snorm, 1e-300))
         t = np.ones(active.size)
         accepted = np.zeros(active.size, dtype=bool)
         new_l = la
         new_pieces: tuple[FloatArray, ...] | None = None
         for _ in range(40):
-            trial = la + t[:, None] * step
-            trial /= np.sqrt(np.sum(trial * trial, axis=1))[:, None]
-            trial_pieces = _support_terms(trial, da, Qa, Qba)
+            trial = la + t * step
+            trial /= np.sqrt((trial * trial).sum(axis=0))
+            trial_pieces = _columns_terms(trial, da, QQa)
             good = ~accepted & (trial_pieces[0] >= f - 1e-15 * sa)
             if new_pieces is None:
                 if good.all():  # every row took its step at once (the usual case)
@@ -235,38 +291,37 @@ def _ascend_sphere(
                     break
                 new_l = la.copy()
                 new_pieces = tuple(np.empty_like(x) for x in trial_pieces)
-            new_l[good] = trial[good]
+            new_l[:, good] = trial[:, good]
             for kept, tried in zip(new_pieces, trial_pieces, strict=True):
-                kept[good] = tried[good]
+                kept[..., good] = tried[..., good]
             accepted |= good
             if accepted.all():
                 break
             t = np.where(accepted, t, 0.5 * t)
-        l[active] = new_l
         assert new_pieces is not None
-        # No move, or no gain beyond rounding: a stalled step (a converging row takes one or two).
-        stalled = np.max(np.abs(new_l - la), axis=1) <= STALLED_STEP
-        # (rows that took no step have no new values: they stop anyway)
+        l_all[:, active] = new_l
+        # (rows that took no step keep their values: they stop anyway)
         new_f = new_pieces[0] if accepted.all() else np.where(accepted, new_pieces[0], f)
+        f_all[active] = new_f
+        # No move, or no gain beyond rounding: a stalled step (a converging row takes one or two).
+        stalled = np.abs(new_l - la).max(axis=0) <= STALLED_STEP
         stalled |= new_f - f <= STALLED_STEP * sa
         stalls = np.where(stalled, stalls + 1, 0)
         going = accepted & (stalls < _STALLS)
-        la, pieces = new_l, new_pieces
+        la, pieces = new_l, new_pieces  # type: ignore[assignment]
         if not going.all():
             if not going.any():
                 break
-            active, la, da, Qa, Qba, sa, stalls = (
+            active, la, da, QQa, sa, stalls = (
                 active[going],
-                la[going],
-                da[going],
-                Qa[going],
-                Qba[going],
+                la[:, going],
+                da[:, going],
+                QQa[..., going],
                 sa[going],
                 stalls[going],
             )
-            assert pieces is not None
-            pieces = tuple(x[going] for x in pieces)
-    return l
+            pieces = tuple(x[..., going] for x in pieces)  # type: ignore[assignment]
+    return f_all, np.ascontiguousarray(l_all.T)
 
 
 def obstacle_constraint(

@@ -839,66 +839,78 @@ def ascend_circle(
     when the ellipsoids overlap) the step is a gradient step. The general iterations
     (:func:`_ascend_batch`, :func:`.constraints.signed_distance_batch`) run it in 2-D.
     """
-    coef = [
-        (0.5 * (M[:, 0, 0] + M[:, 1, 1]), 0.5 * (M[:, 0, 0] - M[:, 1, 1]), 0.5 * (M[:, 0, 1] + M[:, 1, 0]))
-        for M in (Q, Qb)
-    ]
+    K = l.shape[0]
+    coef = np.empty((3, 2, K))  # a, b, c of Q (row 0) and Q_b (row 1)
+    for i, M in enumerate((Q, Qb)):
+        coef[0, i] = 0.5 * (M[:, 0, 0] + M[:, 1, 1])
+        coef[1, i] = 0.5 * (M[:, 0, 0] - M[:, 1, 1])
+        coef[2, i] = 0.5 * (M[:, 0, 1] + M[:, 1, 0])
 
-    def terms(theta: FloatArray, idx: np.ndarray | slice) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def terms(
+        theta: FloatArray, coef: FloatArray, dx: FloatArray, dy: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``f, f', f''`` at ``theta``; both matrices' terms in one operation each (rows ``(2, K)``)."""
+        a, b, c = coef
         cos, sin = np.cos(theta), np.sin(theta)
         c2, s2 = cos * cos - sin * sin, 2.0 * sin * cos
-        dx, dy = d[idx, 0], d[idx, 1]
-        f = dx * cos + dy * sin
-        f1 = dy * cos - dx * sin
-        f2 = -f
-        for a, b, c in coef:
-            a, b, c = a[idx], b[idx], c[idx]
-            quad = np.maximum(a + b * c2 + c * s2, 1e-300)
-            root = np.sqrt(quad)
-            dq = 2.0 * (c * c2 - b * s2)
-            f -= root
-            f1 -= 0.5 * dq / root
-            # (floored: a degenerate Q along l gives quad = 1e-300, whose cube would underflow to 0)
-            f2 -= 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / np.maximum(quad * root, 1e-300)
-        return f, f1, f2
+        quad = np.maximum(a + b * c2 + c * s2, 1e-300)
+        root = np.sqrt(quad)
+        dq = 2.0 * (c * c2 - b * s2)
+        linear = dx * cos + dy * sin
+        slope = 0.5 * dq / root
+        # (floored: a degenerate Q along l gives quad = 1e-300, whose cube would underflow to 0)
+        bend = 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / np.maximum(quad * root, 1e-300)
+        return (
+            linear - root[0] - root[1],
+            dy * cos - dx * sin - slope[0] - slope[1],
+            -linear - bend[0] - bend[1],
+        )
 
-    theta = np.arctan2(l[:, 1], l[:, 0])
-    f_all, f1_all, f2_all = terms(theta, slice(None))
-    active = np.arange(theta.size)
+    theta_all = np.arctan2(l[:, 1], l[:, 0])
+    dx, dy, sc = d[:, 0], d[:, 1], scale
+    f_all, f1, f2 = terms(theta_all, coef, dx, dy)
+    # The rows still running, as compact arrays (gathering them anew costs more than the step).
+    active, theta, f = np.arange(K), theta_all.copy(), f_all.copy()
     for _ in range(max_iter):
-        if active.size == 0:
-            break
-        f1 = f1_all[active]
-        keep = np.abs(f1) > tol * scale[active]
-        active, f1 = active[keep], f1[keep]
-        if active.size == 0:
-            break
-        f, f2, th = f_all[active], f2_all[active], theta[active]
-        curvature = np.minimum(f2, -1e-8 * scale[active])
+        keep = np.abs(f1) > tol * sc
+        if not keep.all():
+            if not keep.any():
+                break
+            active, theta, f, f1, f2 = active[keep], theta[keep], f[keep], f1[keep], f2[keep]
+            coef, dx, dy, sc = coef[:, :, keep], dx[keep], dy[keep], sc[keep]
+        curvature = np.minimum(f2, -1e-8 * sc)
         step = np.clip(-f1 / curvature, -0.5, 0.5)
         t = np.ones(active.size)
         accepted = np.zeros(active.size, dtype=bool)
+        new: list[FloatArray] | None = None
         for _ in range(40):
-            trial = th + t * step
-            ft, f1t, f2t = terms(trial, active)
-            good = ~accepted & (ft >= f - 1e-15 * scale[active])
-            if np.any(good):
-                moved = active[good]
-                theta[moved], f_all[moved], f1_all[moved], f2_all[moved] = (
-                    trial[good],
-                    ft[good],
-                    f1t[good],
-                    f2t[good],
-                )
+            trial = theta + t * step
+            tried = [trial, *terms(trial, coef, dx, dy)]
+            good = ~accepted & (tried[1] >= f - 1e-15 * sc)
+            if new is None:
+                if good.all():  # every row took its step at once (the usual case)
+                    new, accepted = tried, good
+                    break
+                new = [theta.copy(), f.copy(), f1.copy(), f2.copy()]
+            for kept, value in zip(new, tried, strict=True):
+                kept[good] = value[good]
             accepted |= good
             if accepted.all():
                 break
             t = np.where(accepted, t, 0.5 * t)
+        assert new is not None
+        theta_all[active], f_all[active] = new[0], new[1]
         # A row whose accepted angle is the old one to the last bit would repeat this iteration
         # exactly until max_iter (a step below rounding of θ: its gradient test sits below the
         # rounding of f', as for a container squashed to a segment), so it stops here as it is.
-        active = active[accepted & (theta[active] != th)]
-    return f_all, np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        going = accepted & (new[0] != theta)
+        theta, f, f1, f2 = new
+        if not going.all():
+            if not going.any():
+                break
+            active, theta, f, f1, f2 = active[going], theta[going], f[going], f1[going], f2[going]
+            coef, dx, dy, sc = coef[:, :, going], dx[going], dy[going], sc[going]
+    return f_all, np.stack([np.cos(theta_all), np.sin(theta_all)], axis=1)
 
 
 def _ascend_batch(

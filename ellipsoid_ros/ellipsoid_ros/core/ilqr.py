@@ -1161,6 +1161,12 @@ _NEWTON_SETTLED = 1e-6
 #: square, at most ``_NEWTON_SETTLED``.
 _NEWTON_SUPERLINEAR = (math.sqrt(_NEWTON_SETTLED), 0.1)
 
+#: The Newton model's penalties as a fraction of the outer loop's (:func:`_newton_model`), raised
+#: a hundredfold at a time, to at most ``_NEWTON_PENALTY_MAX``, where its backward pass is not
+#: positive definite.
+_NEWTON_PENALTY = 0.01
+_NEWTON_PENALTY_MAX = 1e6
+
 
 @dataclass
 class _Rows:
@@ -1334,26 +1340,35 @@ def _newton_model(
     values: _Values,
     mult: _Multipliers,
     extra: tuple[FloatArray, FloatArray] | None = None,
-) -> tuple[_Derivatives, _Backward | None]:
-    """The Newton steps' quadratic model and its (unregularised) backward pass, with ``extra``.
+    penalty: float = _NEWTON_PENALTY,
+) -> tuple[_Derivatives, _Backward | None, float]:
+    """The Newton steps' quadratic model, its (unregularised) backward pass with ``extra``, its penalty.
 
     The whole curvature of the clearance and of ``−σmin`` (:func:`_derivatives` with
-    ``exact``). At the low penalties the Newton steps leave, that model's backward pass is
-    often not positive definite; the model's penalties are then raised a hundredfold, up to
-    three times, which adds ``ρ JᵀJ`` across the active set (but also scales the indefinite
+    ``exact``), with the penalties at ``penalty`` times the outer loop's (at first
+    :data:`_NEWTON_PENALTY`; the caller passes on the factor that worked last). A penalty term
+    ``ρ (c + Jδ)²/2`` pulls every violated row towards equality, also the many that the QP
+    leaves inactive, and bends the step away from the QP's: an obstacle moved into the path
+    violates dozens of check points, of which the QP keeps a few. Where the model's backward
+    pass is not positive definite (more often the lower the penalties), its penalties are
+    raised a hundredfold at a time, to at most :data:`_NEWTON_PENALTY_MAX` times the outer
+    loop's, which adds ``ρ JᵀJ`` across the active set (but also scales the indefinite
     ``ρ c ∇²c`` where ``c ≠ 0``, so it does not always help). If none is positive definite,
-    the Gauss–Newton model of the
-    augmented-Lagrangian iterations (with which the steps converge only linearly).
+    the Gauss–Newton model of the augmented-Lagrangian iterations (with which the steps
+    converge only linearly).
     """
     model = dataclasses.replace(mult, rho=dict(mult.rho))
-    for _ in range(4):
+    while True:
+        model.rho = {kind: penalty * rho for kind, rho in mult.rho.items()}
         der = _derivatives(P, z, w, values, model, exact=True)
         bw = _backward(P, der, 0.0, extra)
         if bw is not None:
-            return der, bw
-        model.rho = {kind: 100.0 * rho for kind, rho in model.rho.items()}
+            return der, bw, penalty
+        if penalty >= _NEWTON_PENALTY_MAX:
+            break
+        penalty *= 100.0
     der = _derivatives(P, z, w, values, mult)
-    return der, _backward(P, der, 0.0, extra)
+    return der, _backward(P, der, 0.0, extra), _NEWTON_PENALTY
 
 
 def _second_order_correction(
@@ -1430,10 +1445,10 @@ def _newton_steps(
     effect), and if that is rejected, one that also corrects every row the trial point
     violates (the QP keeps few of many near-parallel rows of a long contact, and the others'
     curvature can break them: a 3-D container held at ``r_min`` past an added obstacle took
-    31 iterations without it, 20 with it); if both are rejected, the step is halved up to
-    three times. The multipliers
-    become ``λ + α (μ − λ)`` for the accepted fraction ``α``. The
-    augmented-Lagrangian loop that follows still decides convergence. Above
+    31 iterations without it and 20 with it while the model had the outer loop's penalties;
+    with :data:`_NEWTON_PENALTY` it takes 24 either way); if both are rejected, the step is
+    halved up to three times. The multipliers become ``λ + α (μ − λ)`` for the accepted
+    fraction ``α``. The augmented-Lagrangian loop that follows still decides convergence. Above
     ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
 
     Stops after ``steps`` models, or after a full step that leaves the violation below
@@ -1449,13 +1464,14 @@ def _newton_steps(
     passes = 0
     settled = False
     previous = math.inf  # the relative length of the last full step
+    penalty = _NEWTON_PENALTY  # the model's, as a fraction of the outer loop's (what worked last)
     for _ in range(steps):
         rows = _active_rows(P, z, w, values, mult)
         M = rows.c.size
         if M == 0 or M > _NEWTON_MAX_ROWS:
             break
         passes += 1
-        _, bw = _newton_model(P, z, w, values, mult, _row_terms(P, rows))
+        _, bw, penalty = _newton_model(P, z, w, values, mult, _row_terms(P, rows), penalty)
         if bw is None:
             break
         dz, dw = _lq_responses(P, bw)
