@@ -183,11 +183,12 @@ class ConstrainedOptions:
         Newton (SQP) steps at most after an outer iteration once the violation is below
         ``newton_violation`` (:func:`_newton_steps`); ``0`` switches them off (the first-order
         multiplier updates alone, as ALTRO's outer loop). Each step counts as an iteration
-        (the model it builds may take up to four backward passes); not tried with more than
+        (the model it builds may take up to six backward passes: five penalty levels and the
+        Gauss–Newton model, :func:`_newton_model`); not tried with more than
         600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
-        without / with 3.0× (median; paper 20 → 6, 3-D 43 → 10), time 0.9× to 2.9× (run of
-        2026-12-21).
+        without / with 3.3× (median; paper 20 → 6, 3-D 43 → 9), time 1.0× to 3.8× (run of
+        2026-12-21 14:48).
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step. The inner iLQR loop hands over to them
@@ -201,9 +202,9 @@ class ConstrainedOptions:
         matrices are small, and with OpenBLAS's default of one thread per core a busy core
         makes its larger calls wait: measured (``make bench``, "Busy machine" in
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
-        cores busy took 261 ms with one thread and 569 ms with OpenBLAS's default (medians,
-        run of 2026-12-21; 206 and 326 ms in that of 2026-12-18); on the idle machine 237
-        and 253 ms (194 and 192 ms).
+        cores busy took 207 ms with one thread and 401 ms with OpenBLAS's default (medians,
+        run of 2026-12-21 14:48; 261 and 569 ms in that of 13:02, 206 and 326 ms in that of
+        2026-12-18); on the idle machine 208 and 228 ms (237 and 253 ms; 194 and 192 ms).
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
