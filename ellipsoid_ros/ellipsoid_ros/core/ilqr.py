@@ -1159,8 +1159,10 @@ _NEWTON_MAX_ROWS = 600
 _NEWTON_SETTLED = 1e-6
 #: ...as does one at most ``[0]`` long and at most ``[1]`` times the previous full step: the
 #: convergence is then visibly superlinear, and the next step would be of the order of its
-#: square, at most ``_NEWTON_SETTLED``.
-_NEWTON_SUPERLINEAR = (math.sqrt(_NEWTON_SETTLED), 0.1)
+#: square, a few times ``_NEWTON_SETTLED`` (2e-3 rather than 1e-3 saves the last pass of the
+#: paper case's cold solve and of its warm start after the obstacle moved away, steps of
+#: 1.6e-3 followed by 3.3e-6, and of the 3-D cold solve; the objectives move by 4e-8 at most).
+_NEWTON_SUPERLINEAR = (2e-3, 0.1)
 
 #: The Newton model's penalties as a fraction of the outer loop's (:func:`_newton_model`), raised
 #: a hundredfold at a time, to at most ``_NEWTON_PENALTY_MAX``, where its backward pass is not
