@@ -334,7 +334,7 @@ def test_a_rejected_newton_step_is_also_corrected_on_the_rows_it_breaks() -> Non
     QP keeps few. With the outer loop's penalties in the Newton model, the correction of only
     those left the full steps rejected (step fractions 0.25 and 0.125 for ten passes, 31
     iterations), and with the rows the trial point breaks it took 20; with the model's penalties
-    at ``_NEWTON_PENALTY`` (a hundredth), 24 with or without them."""
+    at ``_NEWTON_PENALTY`` (a hundredth) and the 2e-3 settling, 23 with or without them."""
     sc = scenario("example_3d")
     ball = Obstacle(
         center=np.array([0.8139602149066834, 0.6860397850933169, 0.5]),

@@ -187,8 +187,8 @@ class ConstrainedOptions:
         Gauss–Newton model, :func:`_newton_model`); not tried with more than
         600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
-        without / with 3.3× (median; paper 20 → 6, 3-D 43 → 9), time 1.0× to 3.8× (run of
-        2026-12-21 14:48).
+        without / with 3.3× (median; paper 20 → 5, 3-D 43 → 8), time 0.9× to 3.4× (run of
+        2026-12-21 15:28).
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step. The inner iLQR loop hands over to them
@@ -202,9 +202,9 @@ class ConstrainedOptions:
         matrices are small, and with OpenBLAS's default of one thread per core a busy core
         makes its larger calls wait: measured (``make bench``, "Busy machine" in
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
-        cores busy took 207 ms with one thread and 401 ms with OpenBLAS's default (medians,
-        run of 2026-12-21 14:48; 261 and 569 ms in that of 13:02, 206 and 326 ms in that of
-        2026-12-18); on the idle machine 208 and 228 ms (237 and 253 ms; 194 and 192 ms).
+        cores busy took 208 ms with one thread and 494 ms with OpenBLAS's default (medians,
+        run of 2026-12-21 15:28; the default took 1.6× to 2.4× as long in the four runs since
+        2026-12-18); on the idle machine 202 and 221 ms.
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
@@ -1449,9 +1449,10 @@ def _newton_steps(
     violates (the QP keeps few of many near-parallel rows of a long contact, and the others'
     curvature can break them: a 3-D container held at ``r_min`` past an added obstacle took
     31 iterations without it and 20 with it while the model had the outer loop's penalties;
-    with :data:`_NEWTON_PENALTY` it takes 24 either way); if both are rejected, the step is
-    halved up to three times. The multipliers become ``λ + α (μ − λ)`` for the accepted
-    fraction ``α``. The augmented-Lagrangian loop that follows still decides convergence. Above
+    with :data:`_NEWTON_PENALTY` and the 2e-3 settling, 23 either way); if both are rejected,
+    the step is halved up to three times. The multipliers become ``λ + α (μ − λ)`` for the
+    accepted fraction ``α``. The augmented-Lagrangian loop that follows still decides
+    convergence. Above
     ``_NEWTON_MAX_ROWS`` active rows the steps are not tried (``G`` is dense).
 
     Stops after ``steps`` models, or after a full step that leaves the violation below
