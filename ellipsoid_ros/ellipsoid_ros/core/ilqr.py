@@ -1360,9 +1360,8 @@ def _newton_model(
     the Gauss–Newton model of the augmented-Lagrangian iterations (with which the steps
     converge only linearly).
     """
-    model = dataclasses.replace(mult, rho=dict(mult.rho))
     while True:
-        model.rho = {kind: penalty * rho for kind, rho in mult.rho.items()}
+        model = dataclasses.replace(mult, rho={kind: penalty * rho for kind, rho in mult.rho.items()})
         der = _derivatives(P, z, w, values, model, exact=True)
         bw = _backward(P, der, 0.0, extra)
         if bw is not None:
