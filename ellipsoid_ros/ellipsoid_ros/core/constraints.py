@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .batched import inverse, largest_eigenvalue, matvec, outer_products
+from .batched import det, inverse, largest_eigenvalue, matvec, outer_products
 from .ellipsoid import STALLED_STEP, ascend_circle
 from .validation import FloatArray
 
@@ -193,8 +193,8 @@ def _solve_columns(H: FloatArray, g: FloatArray) -> FloatArray:
             # adj[j, i] = cofactor (i, j): the rows and columns other than i and j, cyclically.
             r0, r1, c0, c1 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
             adj[j, i] = H[r0, c0] * H[r1, c1] - H[r0, c1] * H[r1, c0]
-    det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
-    x: FloatArray = (adj * g[None]).sum(axis=1) / det
+    determinant = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
+    x: FloatArray = (adj * g[None]).sum(axis=1) / determinant
     return x
 
 
@@ -209,13 +209,10 @@ def _largest_tangent_eigenvalue(H: FloatArray, scale: FloatArray) -> FloatArray:
     """
     if H.shape[0] != 3:
         return np.asarray(np.linalg.eigvalsh(np.moveaxis(H, 2, 0))[:, -1], dtype=np.float64)
-    det = (
-        H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
-        - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-        + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
-    )
+    # (the view's rows [:, i, j] are H's contiguous rows H[i, j])
+    determinant = det(np.moveaxis(H, 2, 0))
     half = 0.5 * (H[0, 0] + H[1, 1] + H[2, 2] + scale)
-    top: FloatArray = half + np.sqrt(np.maximum(half * half + det / scale, 0.0))
+    top: FloatArray = half + np.sqrt(np.maximum(half * half + determinant / scale, 0.0))
     return top
 
 
