@@ -95,6 +95,41 @@ def test_lq_responses_apply_the_inverse_of_the_dense_hessian() -> None:
     assert np.allclose(dz, np.einsum("kzw,wm->kzm", Gz, expected), atol=1e-9 * np.abs(dz).max())
 
 
+def test_row_columns_by_decreasing_stage_skip_nothing_live() -> None:
+    """The Newton step's rows as extra columns by decreasing stage, each step of the backward pass
+    carrying only the rows of its stage and later: the same feed-forwards as all columns on every
+    step, and the same responses as the dense Hessian, row by row through ``position``."""
+    sc = scenario("paper_obstacle", steps=12)
+    P, der, _ = model_at(sc)
+    H, Gz = dense_hessian(P, der)
+    rng = np.random.default_rng(11)
+    stage = np.array([3, P.N, 0, 7, 3, 11, P.N, 5])  # unsorted, repeated, t1 and the fixed start
+    a = rng.normal(size=(stage.size, P.nz + P.nw))
+    a[stage == P.N, P.nz :] = 0.0  # t1 has no control
+    rows = ilqr._Rows(stage, a, np.zeros(stage.size), np.zeros(stage.size), [])
+    order, position, live = ilqr._column_order(P, rows)
+    assert np.all(np.diff(stage[order]) <= 0) and np.array_equal(order[position], np.arange(stage.size))
+    assert np.array_equal(live, [int(np.sum(stage >= k)) for k in range(P.N)])
+    extra = ilqr._row_terms(P, rows, order)
+    skipping = ilqr._backward(P, der, 0.0, extra, live)
+    carrying = ilqr._backward(P, der, 0.0, extra)
+    assert skipping is not None and carrying is not None
+    assert skipping.D is not None and carrying.D is not None
+    assert np.allclose(skipping.D, carrying.D, rtol=1e-12, atol=1e-12 * np.abs(carrying.D).max())
+    dz, dw = ilqr._lq_responses(P, skipping)
+    # Row i's linear term: a_z at z_{stage}, a_w at w_{stage}; through the dynamics onto w.
+    r = np.zeros((P.N * P.nw, stage.size))
+    for i, k in enumerate(stage):
+        r[:, i] = Gz[k].T @ a[i, : P.nz]
+        if k < P.N:
+            r[k * P.nw : (k + 1) * P.nw, i] += a[i, P.nz :]
+    expected = -np.linalg.solve(H, r)
+    got = dw.reshape(P.N * P.nw, stage.size + 1)[:, 1 + position]
+    assert np.allclose(got, expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    states = np.einsum("kzw,wm->kzm", Gz, expected)
+    assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
+
+
 def test_extra_linear_terms_need_the_unregularised_model() -> None:
     P, der, _ = model_at(scenario("paper_obstacle", steps=12))
     extra = (np.zeros((P.N + 1, P.nz, 1)), np.zeros((P.N, P.nw, 1)))
@@ -400,9 +435,9 @@ def test_the_newton_model_raises_its_penalties_only_until_its_backward_pass_is_d
     def refusing(count: int):  # type: ignore[no-untyped-def]
         """The backward pass, reported not positive definite for its first ``count`` calls."""
 
-        def run(P_, der, reg, extra=None):  # type: ignore[no-untyped-def]
+        def run(P_, der, reg, extra=None, live=None):  # type: ignore[no-untyped-def]
             seen.append(len(seen))
-            return None if len(seen) <= count else backward(P_, der, reg, extra)
+            return None if len(seen) <= count else backward(P_, der, reg, extra, live)
 
         return run
 

@@ -12,10 +12,10 @@ It is the only judge of safety in the project, so every claim it makes is sound:
   each sample and the recorded next sample is checked as well.
 * **Between points.** Each step is cut at ``σ = j h / substeps``; on every piece
   ``[a, b]`` (length ``τ``) a lower bound of each margin is proved, and pieces whose
-  bound is not within ``tolerance / 2`` of what the points show are bisected (new
-  exact states) until it is, or a refinement budget runs out (then the bound itself
-  is reported, so the report stays an upper bound on the violation). The bounds are
-  second order in ``τ``:
+  bound is not within ``tolerance / 2`` of what the points show are cut into
+  :data:`_PARTS` (new exact states) until it is, or a refinement budget runs out (then
+  the bound itself is reported, so the report stays an upper bound on the violation).
+  The bounds are second order in ``τ``:
 
   - the path differs from the chord between its end states by at most
     ``ε = τ²/8 · ‖A‖₂ e^{‖A‖₂ τ} min(‖ż(a)‖, ‖ż(b)‖)`` for ``z = q`` and ``z = X``
@@ -57,8 +57,12 @@ from .validation import FloatArray
 
 __all__ = ["certify"]
 
-#: Bisection rounds of the pieces whose bound is not yet tight.
+#: Refinement rounds of the pieces whose bound is not yet tight.
 _MAX_ROUNDS = 40
+#: Parts a piece is cut into per round. A round costs mostly per call, not per point (a few
+#: dozen pieces of hundreds need one), and a piece's bound is second order in its length, so
+#: quarters often resolve in one round what halves take two for.
+_PARTS = 4
 #: Largest number of extra points the refinement may add (keeps a replan fast).
 _MAX_EXTRA_POINTS = 200_000
 #: Appended to a failure line whose value is a proved bound on a piece rather than a point's value.
@@ -439,22 +443,24 @@ def certify(
         tiny = points.t[pieces.b] - points.t[pieces.a] <= 1e-12 * max(1.0, abs(float(times[-1])))
         refine &= ~tiny
         selected = np.flatnonzero(refine)
-        if selected.size == 0 or extra + selected.size > _MAX_EXTRA_POINTS:
+        added = selected.size * (_PARTS - 1)
+        if selected.size == 0 or extra + added > _MAX_EXTRA_POINTS:
             break
         a, b = pieces.a[selected], pieces.b[selected]
-        mid_step = points.step[a]
-        mid_sigma = 0.5 * (points.offset[a] + points.offset[b])
+        # The inner points of each piece, piece by piece: (a, a + τ/4, …, b) on the step of a.
+        mid_step = np.repeat(points.step[a], _PARTS - 1)
+        start = np.repeat(points.offset[a], _PARTS - 1)
+        length = np.repeat(points.offset[b], _PARTS - 1) - start
+        mid_sigma = start + np.tile(np.arange(1, _PARTS) / _PARTS, selected.size) * length
         mq, mX = path.states(mid_step, mid_sigma)
-        warm = points.direction[:, a] if obstacles else None
+        warm = np.repeat(points.direction[:, a], _PARTS - 1, axis=1) if obstacles else None
         new = _evaluate(scenario, path, times[mid_step] + mid_sigma, mid_step, mid_sigma, mq, mX, warm)
-        first = points.t.size
+        inner = (points.t.size + np.arange(added)).reshape(selected.size, _PARTS - 1)
         points.extend(new)
-        middle = first + np.arange(selected.size)
-        split = _bound_pieces(
-            scenario, path, points, np.concatenate([a, middle]), np.concatenate([middle, b])
-        )
+        ends = np.concatenate([a[:, None], inner, b[:, None]], axis=1)
+        split = _bound_pieces(scenario, path, points, ends[:, :-1].ravel(), ends[:, 1:].ravel())
         pieces = _concat(_take(pieces, ~refine), split)
-        extra += selected.size
+        extra += added
 
     # Report: the worse of the points and of the pieces' bounds (so an upper bound of the violation).
     def piece_time(index: int) -> float:

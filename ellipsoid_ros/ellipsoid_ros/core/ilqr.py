@@ -1042,6 +1042,7 @@ def _backward(
     der: _Derivatives,
     reg: float,
     extra: tuple[FloatArray, FloatArray] | None = None,
+    live: np.ndarray | None = None,
 ) -> _Backward | None:
     """Riccati-like recursion of iLQR with regularisation ``reg`` on ``Q_ww``; None if not PD.
 
@@ -1053,6 +1054,12 @@ def _backward(
     ``extra = (Rz (N + 1, nz, c), Rw (N, nw, c))`` (only with ``reg = 0``): ``c`` more linear
     terms, swept beside ``(l_z, l_w)`` as more columns of the same solves (their ``V_z`` are the
     ``v_k`` of :func:`_lq_responses`); their feed-forwards are returned in ``D``.
+
+    ``live (N,)``: with ``extra``, how many of its columns (a prefix) may be nonzero at each
+    step: a column whose terms are all at stage ``s`` or before (a constraint row of stage
+    ``s``, :func:`_row_terms`) is zero in ``V_k`` and ``D_k`` for ``k > s``, so with the columns
+    in order of decreasing stage the steps skip the rest (the rows of a long horizon are
+    spread over it, and each step's work grows with the columns it carries).
     """
     N, nz, nw = P.N, P.nz, P.nw
     ny = nz + nw
@@ -1071,9 +1078,10 @@ def _backward(
     L[:, nw:, :nw] = np.swapaxes(der.lwz, 1, 2)
     L[:, nw:, nw:ny] = der.lzz[:N]
     L[:, nw:, ny] = der.lz[:N]
-    S_all = np.empty((N, nw, nz + 1 + c))  # [K d D], negated in the loop
+    # [K d D], negated in the loop, and [V_zz V_z v]: zero where a column is not live yet.
+    S_all = (np.zeros if live is not None else np.empty)((N, nw, nz + 1 + c))
     Qa_all = np.empty((N, ny, ny + 1 + c))  # the stage matrices; rows w: [Q_ww Q_wz Q_w]
-    V_all = np.empty((N + 1, nz, nz + 1 + c))  # [V_zz V_z v]
+    V_all = (np.zeros if live is not None else np.empty)((N + 1, nz, nz + 1 + c))
     V = V_all[N]
     V[:, :nz] = der.lzz[N]
     V[:, nz] = der.lz[N]
@@ -1085,25 +1093,30 @@ def _backward(
     reg_w = reg * np.eye(nw)
     posv = _POSV
     # Every product writes into its place in the stacks (each numpy call costs microseconds).
+    widths = None if live is None else (ny + 1 + np.asarray(live)).tolist()
     for k in range(N - 1, -1, -1):
         Qa = Qa_all[k]
+        V = V_all[k + 1]
         if c:
+            width = ny + 1 + c if widths is None else widths[k]
+            Qa = Qa[:, :width]
             np.matmul(V[:, :nz], AB, out=T[:, :ny])
-            T[:, ny:] = V[:, nz:]
-            np.matmul(ABt, T, out=Qa)
+            T[:, ny:width] = V[:, nz : width - nw]
+            np.matmul(ABt, T[:, :width], out=Qa)
+            Qa += L[k, :, :width]
         else:
             np.matmul(ABt, V @ AB1, out=Qa)
-        Qa += L[k]
+            Qa += L[k]
         H = Qa[:nw, :nw] + reg_w if reg else Qa[:nw, :nw]
         _, sol, info = posv(H, Qa[:nw, nw:])
         if info != 0:
             return None  # Q_ww + reg I not positive definite: refuse the pass
-        S_all[k] = sol  # S = −sol
-        V = V_all[k]
-        np.matmul(Qa[nw:, :nw], sol, out=V)
-        np.subtract(Qa[nw:, nw:], V, out=V)
+        Vk = V_all[k, :, : sol.shape[1]]
+        S_all[k, :, : sol.shape[1]] = sol  # S = −sol
+        np.matmul(Qa[nw:, :nw], sol, out=Vk)
+        np.subtract(Qa[nw:, nw:], Vk, out=Vk)
         if reg:
-            V -= reg * (sol[:, :nz].T @ sol)
+            Vk -= reg * (sol[:, :nz].T @ sol)
     # Each step's V_zz update is symmetric in exact arithmetic, so V_zz drifts from symmetry by
     # rounding only, which the closed loop's congruence carries back without growth where it is
     # stable; it is made exact once for all steps (symmetrising every step cost two calls a step).
@@ -1271,16 +1284,33 @@ def _set_multipliers(mult: _Multipliers, rows: _Rows, lam: FloatArray) -> None:
             setattr(mult, kind, np.asarray(float(lam[first])))
 
 
-def _row_terms(P: _Problem, rows: _Rows) -> tuple[FloatArray, FloatArray]:
-    """The rows' gradients as linear terms for :func:`_backward`: ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``."""
+def _row_terms(P: _Problem, rows: _Rows, order: np.ndarray | None = None) -> tuple[FloatArray, FloatArray]:
+    """The rows' gradients as linear terms for :func:`_backward`: ``Rz (N + 1, nz, M)``, ``Rw (N, nw, M)``.
+
+    Column ``j`` is row ``order[j]`` (default: row ``j``).
+    """
     N, nz, M = P.N, P.nz, rows.c.size
     Rz = np.zeros((N + 1, nz, M))
     Rw = np.zeros((N, P.nw, M))
     cols = np.arange(M)
-    Rz[rows.stage, :, cols] = rows.a[:, :nz]
-    inner = rows.stage < N
-    Rw[rows.stage[inner], :, cols[inner]] = rows.a[inner, nz:]
+    stage, a = (rows.stage, rows.a) if order is None else (rows.stage[order], rows.a[order])
+    Rz[stage, :, cols] = a[:, :nz]
+    inner = stage < N
+    Rw[stage[inner], :, cols[inner]] = a[inner, nz:]
     return Rz, Rw
+
+
+def _column_order(P: _Problem, rows: _Rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows as :func:`_backward`'s extra columns, by decreasing stage: ``(order, position, live)``.
+
+    Column ``j`` is row ``order[j]``, row ``i`` is column ``position[i]``, and the first
+    ``live[k]`` columns (the rows of stage ``k`` or later) are the live ones at step ``k``.
+    """
+    order = np.argsort(-rows.stage, kind="stable")
+    position = np.empty_like(order)
+    position[order] = np.arange(order.size)
+    live = np.searchsorted(-rows.stage[order], -np.arange(P.N), side="right")
+    return order, position, live
 
 
 def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
@@ -1344,6 +1374,7 @@ def _newton_model(
     mult: _Multipliers,
     extra: tuple[FloatArray, FloatArray] | None = None,
     penalty: float = _NEWTON_PENALTY,
+    live: np.ndarray | None = None,
 ) -> tuple[_Derivatives, _Backward | None, float]:
     """The Newton steps' quadratic model, its (unregularised) backward pass with ``extra``, its penalty.
 
@@ -1363,14 +1394,14 @@ def _newton_model(
     while True:
         model = dataclasses.replace(mult, rho={kind: penalty * rho for kind, rho in mult.rho.items()})
         der = _derivatives(P, z, w, values, model, exact=True)
-        bw = _backward(P, der, 0.0, extra)
+        bw = _backward(P, der, 0.0, extra, live)
         if bw is not None:
             return der, bw, penalty
         if penalty >= _NEWTON_PENALTY_MAX:
             break
         penalty *= 100.0
     der = _derivatives(P, z, w, values, mult)
-    return der, _backward(P, der, 0.0, extra), _NEWTON_PENALTY
+    return der, _backward(P, der, 0.0, extra, live), _NEWTON_PENALTY
 
 
 def _second_order_correction(
@@ -1382,6 +1413,7 @@ def _second_order_correction(
     dw: FloatArray,
     trial: _Values,
     wide: bool = False,
+    position: np.ndarray | None = None,
 ) -> tuple[FloatArray, FloatArray] | None:
     """The second-order correction of a Newton step whose trial point is ``trial`` (see the caller).
 
@@ -1389,7 +1421,7 @@ def _second_order_correction(
     step's; the correction uses the rows the QP keeps active (``lam > 0``), and with ``wide``
     also those the trial point violates, in least squares since neighbouring rows of one
     contact are nearly parallel. ``None`` without such rows (with ``wide``: without rows
-    beyond the QP's).
+    beyond the QP's). Row ``i``'s response is column ``1 + position[i]`` (default ``1 + i``).
     """
     c_trial = np.empty(rows.c.size)
     for i, (kind, first, index) in enumerate(rows.blocks):
@@ -1407,7 +1439,7 @@ def _second_order_correction(
     if not np.all(np.isfinite(c_trial[active])):
         return None
     y = np.linalg.lstsq(G[np.ix_(active, active)], c_trial[active], rcond=1e-10)[0]
-    cols = active + 1
+    cols = (active if position is None else position[active]) + 1
     return dz[:, :, cols] @ y, dw[:, :, cols] @ y
 
 
@@ -1461,8 +1493,7 @@ def _newton_steps(
     else updated in place), the number of models built (the work done, counted as iterations,
     accepted or not) and whether it settled.
     """
-    N, nz, nw = P.N, P.nz, P.nw
-    ny = nz + nw
+    N, nz = P.N, P.nz
     taken = 0
     passes = 0
     settled = False
@@ -1474,22 +1505,25 @@ def _newton_steps(
         if M == 0 or M > _NEWTON_MAX_ROWS:
             break
         passes += 1
-        _, bw, penalty = _newton_model(P, z, w, values, mult, _row_terms(P, rows), penalty)
+        # The rows as columns by decreasing stage, so that each step of the backward pass carries
+        # only those of its stage and later (a row's column is zero before it is reached).
+        order, position, live = _column_order(P, rows)
+        _, bw, penalty = _newton_model(P, z, w, values, mult, _row_terms(P, rows, order), penalty, live)
         if bw is None:
             break
-        dz, dw = _lq_responses(P, bw)
-        Y = np.zeros((N + 1, ny, M + 1))
-        Y[:, :nz] = dz
-        Y[:N, nz:] = dw
-        Sm = np.matmul(rows.a[:, None, :], Y[rows.stage])[:, 0]  # J δ for every column
-        G = -Sm[:, 1:]
+        dz, dw = _lq_responses(P, bw)  # columns 1: in ``order``
+        # J δ for every column: each row's gradient at its stage, in z and (before t1) in w.
+        Sm = np.matmul(rows.a[:, None, :nz], dz[rows.stage])[:, 0]
+        inner = rows.stage < N
+        Sm[inner] += np.matmul(rows.a[inner, None, nz:], dw[rows.stage[inner]])[:, 0]
+        G = -Sm[:, 1:][:, position]
         G = 0.5 * (G + G.T)  # J H⁻¹ Jᵀ
         lam_new = _qp_multipliers(G, rows.c + Sm[:, 0], rows.lam)
         if lam_new is None:
             break
         nu = lam_new - rows.lam
-        step_z = dz[:, :, 0] + dz[:, :, 1:] @ nu
-        step_w = dw[:, :, 0] + dw[:, :, 1:] @ nu
+        step_z = dz[:, :, 0] + dz[:, :, 1:] @ nu[order]
+        step_w = dw[:, :, 0] + dw[:, :, 1:] @ nu[order]
         pi = 2.0 * max(1.0, float(np.max(lam_new)))
         phi = values.cost + pi * _total_violation(P, values)
         exact_pairs = mult.obstacle > 0  # pairs evaluated exactly (not by the far bound)
@@ -1513,7 +1547,7 @@ def _newton_steps(
                 # QP keeps few of many near-parallel rows of one contact, and curvature the
                 # linearisation misses can break the others by more than the step moved them).
                 for wide in (False, True):
-                    correction = _second_order_correction(P, rows, lam_new, G, dz, dw, v_t, wide)
+                    correction = _second_order_correction(P, rows, lam_new, G, dz, dw, v_t, wide, position)
                     if correction is not None:
                         z_c, w_c = z_t + correction[0], w_t + correction[1]
                         v_c = _values(P, z_c, w_c, v_t.obstacle_l, exact_pairs)
