@@ -59,9 +59,9 @@ __all__ = ["certify"]
 
 #: Refinement rounds of the pieces whose bound is not yet tight.
 _MAX_ROUNDS = 40
-#: Parts a piece is cut into per round. A round costs mostly per call, not per point (a few
-#: dozen pieces of hundreds need one), and a piece's bound is second order in its length, so
-#: quarters often resolve in one round what halves take two for.
+#: Parts a piece is cut into per round. A round costs mostly per call, not per point (it
+#: refines a few dozen of the hundreds of pieces), and a piece's bound is second order in its
+#: length, so quarters often resolve in one round what halves take two for.
 _PARTS = 4
 #: Largest number of extra points the refinement may add (keeps a replan fast).
 _MAX_EXTRA_POINTS = 200_000
@@ -447,7 +447,7 @@ def certify(
         if selected.size == 0 or extra + added > _MAX_EXTRA_POINTS:
             break
         a, b = pieces.a[selected], pieces.b[selected]
-        # The inner points of each piece, piece by piece: (a, a + τ/4, …, b) on the step of a.
+        # The inner points of each piece, piece by piece: a + jτ/_PARTS, 0 < j < _PARTS, on a's step.
         mid_step = np.repeat(points.step[a], _PARTS - 1)
         start = np.repeat(points.offset[a], _PARTS - 1)
         length = np.repeat(points.offset[b], _PARTS - 1) - start
