@@ -501,8 +501,7 @@ def _constrained_case(name: str, scenario: Any, repeats: int, perturb: bool = Tr
     return case
 
 
-#: How far the into-the-path warm start moves the obstacle towards the previous path.
-INTO_PATH = 0.02
+INTO_PATH = bsc.INTO_PATH
 
 #: Steps into the plan at which the time-shift warm start replans (a fifth of N = 100).
 SHIFT_STEPS = 20

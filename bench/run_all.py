@@ -121,11 +121,35 @@ def environment(command: str) -> dict[str, Any]:
 # --------------------------------------------------------------------------- children
 
 
+#: ``default``: a child leaves glibc's allocator as it is (the heap bench's comparison).
+HEAP_ENV = "ELLIPSOID_BENCH_HEAP"
+#: Rounds of the heap bench: its two children run alternately, so load changes hit both.
+HEAP_ROUNDS = 3
+
+
+def _heap() -> str:
+    """Keep freed memory in this child, as the planner node does (unless ``HEAP_ENV`` says not)."""
+    if os.environ.get(HEAP_ENV) == "default":
+        return f"allocator defaults ({HEAP_ENV}=default)"
+    try:
+        from ellipsoid_ros.core.heap import keep_freed_memory
+    except ImportError:
+        return "allocator defaults (ellipsoid_ros.core.heap not available)"
+    return str(keep_freed_memory())
+
+
 def _child(name: str, out: Path, quick: bool) -> int:
     sys.path.insert(0, str(HERE))
+    heap = _heap()
+    started = time.perf_counter()
+    if name.startswith("heap"):
+        # (first: without CasADi's and numba's imports, as in the planner's solver process)
+        import bench_heap
+
+        result = bench_heap.bench_heap(repeats=10 if quick else 30)
+        return _write_child(result, heap, started, out)
     import bench_solvers as bs
 
-    started = time.perf_counter()
     if name.startswith("paper"):
         result = bs.bench_paper(repeats=10 if quick else 30)
     elif name == "constrained":
@@ -140,9 +164,14 @@ def _child(name: str, out: Path, quick: bool) -> int:
         )
     else:
         raise SystemExit(f"unknown bench {name!r}")
+    return _write_child(result, heap, started, out)
+
+
+def _write_child(result: dict[str, Any], heap: str, started: float, out: Path) -> int:
     result["elapsed_s"] = time.perf_counter() - started
     result["load_average_end"] = list(os.getloadavg())
-    result["env"] = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    result["env"] = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", HEAP_ENV)}
+    result["heap"] = heap
     out.write_text(json.dumps(result, indent=1, default=str) + "\n")
     return 0
 
@@ -553,6 +582,57 @@ def _busy_section(data: Any) -> list[str]:
     ]
 
 
+def _span(values: list[float]) -> str:
+    return "?" if not values else f"{min(values):.0f}–{max(values):.0f}"
+
+
+def _heap_section() -> list[str]:
+    """The warm starts into the path with glibc's allocator defaults and with freed memory kept."""
+    rows, perturbation, costs = [], "?", []
+    peaks: dict[str, list[float]] = {"default": [], "kept": []}
+    for i in range(HEAP_ROUNDS):
+        for mode in ("default", "kept"):
+            data = _load(f"heap_{mode}_{i}")
+            if data is None or "cases" not in data:
+                continue
+            if data.get("fault_cost_s") is not None:
+                costs.append(data["fault_cost_s"] * 1e6)
+            if data.get("max_rss_mib") is not None:
+                peaks[mode].append(data["max_rss_mib"])
+            for case in data["cases"]:
+                perturbation = case["perturbation"]
+                rows.append(
+                    f"| {i + 1} | {case['name']} | {data.get('heap', '?')} | "
+                    f"{case['faults_per_solve']:.0f} | {_ms(case['time_s'])} | {_ms(case['min_time_s'])} | "
+                    f"{case['iterations']} | "
+                    f"{'yes' if case['certified'] else 'no'} |"
+                )
+    if not rows:
+        return []
+    return [
+        "### Freed memory kept or handed back (project only)",
+        "",
+        f"`core.ilqr.solve_constrained`, warm start after the {perturbation} (the constrained "
+        "table's rows of that name), in child processes that import what the planner's solver "
+        "process imports (`bench/bench_heap.py`: the node's module and the solvers, not CasADi or "
+        "numba), one with glibc's allocator defaults and one with `core.heap.keep_freed_memory` (as "
+        "the solver process and every other child of this run); the two alternate, round by round. "
+        "Minor page faults per solve (`getrusage`, median) and wall time (median and minimum) over "
+        "the runs, after three to settle. A page's first write cost "
+        + (f"{min(costs):.1f}–{max(costs):.1f} µs" if costs else "?")
+        + " in these children (`bench_heap.fault_cost`: a fresh 4 MiB mapping written page by page, "
+        "less the same loop on its mapped pages; median of 50). Peak resident memory of the children "
+        f"(`ru_maxrss`): {_span(peaks['default'])} MiB with the defaults, {_span(peaks['kept'])} MiB "
+        "with freed memory kept.",
+        "",
+        "| round | problem | allocator | page faults per solve | median ms | min ms | iterations | "
+        "certified |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def _recorder_section() -> list[str]:
     lines = ["## Recorder benchmark (`bench/bench_recorder.py`)", ""]
     md = RESULTS_DIR / "recorder.md"
@@ -621,6 +701,7 @@ def render() -> str:
     lines += _scaling_section(_load("scaling"))
     lines += _newton_section(_load("newton"))
     lines += _busy_section(_load("busy"))
+    lines += _heap_section()
     lines += _recorder_section()
     return "\n".join(lines) + "\n"
 
@@ -698,7 +779,7 @@ def main(argv: list[str] | None = None) -> int:
         "--only",
         nargs="*",
         default=None,
-        help="benches to run (paper, paper_blas1, constrained, scaling, newton, busy, recorder)",
+        help="benches to run (paper, paper_blas1, constrained, scaling, newton, busy, heap, recorder)",
     )
     parser.add_argument("--no-tests", action="store_true", help="skip the baselines' tests (tests/bench)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
@@ -722,11 +803,24 @@ def main(argv: list[str] | None = None) -> int:
             if env["baseline_tests"]["returncode"] != 0:
                 print("[bench] the baselines' own tests failed: not timing wrong baselines", file=sys.stderr)
                 return 1
-        wanted = args.only or ["paper", "paper_blas1", "constrained", "scaling", "newton", "busy", "recorder"]
+        wanted = args.only or [
+            "paper",
+            "paper_blas1",
+            "constrained",
+            "scaling",
+            "newton",
+            "busy",
+            "heap",
+            "recorder",
+        ]
         runs = []
         for name in wanted:
             if name == "recorder":
                 _run_recorder_bench()
+            elif name == "heap":
+                for i in range(1 if args.quick else HEAP_ROUNDS):
+                    runs.append(_run_child(f"heap_default_{i}", args.quick, {HEAP_ENV: "default"}))
+                    runs.append(_run_child(f"heap_kept_{i}", args.quick))
             elif name == "paper_blas1":
                 runs.append(_run_child("paper_blas1", args.quick, {"OPENBLAS_NUM_THREADS": "1"}))
             else:

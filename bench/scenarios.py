@@ -36,6 +36,9 @@ from ellipsoid_ros.core.scenario import Obstacle, Scenario, scenario_from_dict
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = REPO / "config" / "scenarios"
 
+#: How far the into-the-path warm starts move the obstacle towards the previous path.
+INTO_PATH = 0.02
+
 #: Used when the repository's file is missing (the values of ARCHITECTURE's schema example).
 _PAPER_FALLBACK: dict[str, Any] = {
     "name": "paper_obstacle",

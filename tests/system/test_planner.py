@@ -93,9 +93,11 @@ def watch(probe: Any) -> Any:
 
 def test_setpoints_arrive_at_the_publish_rate(tmp_path: Path, start_node: Any, watch: Any) -> None:
     scenario = write_scenario(tmp_path)
-    start_node("planner", PLANNER_YAML, {"scenario": str(scenario), "start_wait": 0.0})
+    planner = start_node("planner", PLANNER_YAML, {"scenario": str(scenario), "start_wait": 0.0})
     setpoints = watch.received["container/setpoint"]
     watch.wait_for(lambda: len(setpoints) >= 5, 30.0, "the first setpoints")
+    # The solver process keeps the memory its solves free (glibc, as on these machines).
+    planner.wait_for_log(r"solver process heap: freed memory kept \(glibc", 30.0)
     first = len(setpoints)
     watch.spin_for(2.0)  # a measuring window, not synchronisation
     window = setpoints[first:]

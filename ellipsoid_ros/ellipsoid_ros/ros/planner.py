@@ -40,7 +40,7 @@ import signal
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +56,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.certificate import certify
 from ..core.ellipsoid import configuration_from_shape
 from ..core.errors import EllipsoidError, NoSolutionError, ParameterError, ScenarioError
+from ..core.heap import keep_freed_memory
 from ..core.manoeuvre import (
     Command,
     Manoeuvre,
@@ -314,7 +315,12 @@ def certify_job(scenario: Scenario, trajectory: Any) -> tuple[str, Any]:
 
 
 def solver_process_init() -> None:
-    """The solver process leaves Ctrl-C to the node, which stops it, and ends if the node dies (SIGKILL)."""
+    """The solver process leaves Ctrl-C to the node, which stops it, and ends if the node dies (SIGKILL).
+
+    It also keeps the memory a solve frees (``core.heap.keep_freed_memory``), so that replans do
+    not fault their work arrays in again.
+    """
+    keep_freed_memory()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
@@ -326,8 +332,8 @@ def solver_process_init() -> None:
     threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
 
 
-def warm_up() -> bool:
-    """Import the solvers in the solver process before the first request."""
+def warm_up() -> str:
+    """Import the solvers in the solver process before the first request; its heap setting."""
     import importlib
 
     for module in ("riccati", "ilqr", "certificate"):
@@ -335,7 +341,7 @@ def warm_up() -> bool:
             importlib.import_module(f"ellipsoid_ros.core.{module}")
         except ImportError:
             pass
-    return True
+    return str(keep_freed_memory())
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
@@ -428,7 +434,9 @@ class PlannerNode(Node):
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=solver_process_init,
             )
-            self._pool.submit(warm_up)
+            self._pool.submit(warm_up).add_done_callback(self._on_warm_up)
+        else:
+            self.get_logger().info(str(keep_freed_memory()))  # the solves run in this process
         self._worker = threading.Thread(target=self._work, name="planner-solver", daemon=True)
         self._worker.start()
         target = (
@@ -639,6 +647,12 @@ class PlannerNode(Node):
         return np.asarray(q, dtype=np.float64), np.asarray(X, dtype=np.float64)
 
     # ------------------------------------------------------------------ the solver thread
+
+    def _on_warm_up(self, future: Future[str]) -> None:
+        """Log the solver process's heap setting once it has started (a pool thread calls this)."""
+        if future.cancelled() or future.exception() is not None:
+            return  # the first solve reports a broken pool
+        self.get_logger().info(f"solver process {future.result()}")
 
     def _work(self) -> None:
         while True:
