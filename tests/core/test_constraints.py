@@ -246,6 +246,23 @@ def test_signed_distance_hessian_matches_finite_differences_of_the_signed_distan
     assert checked == 6
 
 
+def test_signed_distance_hessian_in_2d_is_the_general_formula() -> None:
+    """The 2-D closed form (two outer products) against the formula for any dimension (an inverse of
+    the tangent Hessian), on pairs apart, touching and overlapping, strict maxima or not."""
+    rng = np.random.default_rng(19)
+    K = 300
+    X = np.stack([random_shape(rng, 2) for _ in range(K)])
+    Qb = np.stack([random_spd(rng, 2, 0.05, 0.8) for _ in range(K)])
+    d = rng.normal(size=(K, 2)) * rng.uniform(0.05, 3.0, (K, 1))
+    _, l = signed_distance_batch(d, X @ np.swapaxes(X, 1, 2), Qb)
+    l[:20] = rng.normal(size=(20, 2))  # not maximisers: h of either sign
+    l[:20] /= np.linalg.norm(l[:20], axis=1)[:, None]
+    H2, strict2 = signed_distance_hessian(d, X, Qb, l)
+    Hn, strictn = constraints._signed_distance_hessian_nd(d, X, Qb, l)
+    assert np.array_equal(strict2, strictn) and 0 < strict2.sum() < K
+    assert np.abs(H2 - Hn).max() <= 1e-12 * np.abs(Hn).max()
+
+
 def test_rows_stalled_at_rounding_stop_without_losing_accuracy(monkeypatch: pytest.MonkeyPatch) -> None:
     """Containers squashed to a segment (eigenvalues 1e-9 to 1e-6): the gradient test sits below
     the rounding of the gradient, so such rows would run every iteration; stopping them after a

@@ -420,6 +420,15 @@ def signed_distance_hessian(
         Where ``H`` is negative definite on the tangent space (a strict maximum). Elsewhere
         (deep overlaps, ties) only ``∇²_θθ f`` is returned.
     """
+    if d.shape[1] == 2:
+        return _signed_distance_hessian_2d(d, X, Qb, l)
+    return _signed_distance_hessian_nd(d, X, Qb, l)
+
+
+def _signed_distance_hessian_nd(
+    d: FloatArray, X: FloatArray, Qb: FloatArray, l: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """:func:`signed_distance_hessian` in any dimension (the tangent space's Hessian inverted)."""
     K, n = d.shape
     nz = n + n * n
     eye = np.eye(n)
@@ -462,6 +471,57 @@ def signed_distance_hessian(
         M = inverse(H_full[strict])
         Bs = B[strict]
         hessian[strict] -= np.swapaxes(Bs, 1, 2) @ M @ Bs
+    return hessian, strict
+
+
+def _signed_distance_hessian_2d(
+    d: FloatArray, X: FloatArray, Qb: FloatArray, l: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """:func:`signed_distance_hessian` in 2-D, where the tangent space is the line of ``t = l⊥``.
+
+    There ``P = t tᵀ``, so ``H = h t tᵀ`` with ``h = tᵀ(∇²_ll f)t − f``, the maximum is strict
+    where ``h < −1e-9 scale`` (``H_full``'s other eigenvalue is ``−scale``), and
+    ``Bᵀ H_full⁻¹ B = bbᵀ / h`` with ``b = Jᵀ t``: ``t`` in ``q`` and, in ``X``,
+    ``−(t_a y_b + l_a (Xᵀt)_b) / r + (tᵀQl) l_a y_b / r³``. :func:`support_curvature` is rank one
+    too, ``vvᵀ / ‖y‖`` with ``v = ŷ⊥ ⊗ l``. So the Hessian is two outer products, formed from the
+    components as flat arrays (no inverse, no eigenvalue, no reductions over short axes).
+    """
+    K = d.shape[0]
+    l0, l1 = l[:, 0], l[:, 1]
+    X00, X01, X10, X11 = X[:, 0, 0], X[:, 0, 1], X[:, 1, 0], X[:, 1, 1]
+    y0, y1 = X00 * l0 + X10 * l1, X01 * l0 + X11 * l1  # Xᵀ l
+    u0, u1 = X10 * l0 - X00 * l1, X11 * l0 - X01 * l1  # Xᵀ t, t = (−l1, l0)
+    yy = y0 * y0 + y1 * y1
+    r = np.maximum(np.sqrt(yy), 1e-300)
+    tQl = u0 * y0 + u1 * y1
+    Qbl0, Qbl1 = Qb[:, 0, 0] * l0 + Qb[:, 0, 1] * l1, Qb[:, 1, 0] * l0 + Qb[:, 1, 1] * l1
+    s2 = np.sqrt(np.maximum(l0 * Qbl0 + l1 * Qbl1, 1e-300))
+    tQbl = l0 * Qbl1 - l1 * Qbl0
+    tQbt = Qb[:, 0, 0] * l1 * l1 - (Qb[:, 0, 1] + Qb[:, 1, 0]) * l0 * l1 + Qb[:, 1, 1] * l0 * l0
+    f = l0 * d[:, 0] + l1 * d[:, 1] - r - s2
+    h = tQl * tQl / r**3 - (u0 * u0 + u1 * u1) / r + tQbl * tQbl / s2**3 - tQbt / s2 - f
+    trace = np.abs(X00 * X00 + X01 * X01 + X10 * X10 + X11 * X11) + np.abs(Qb[:, 0, 0] + Qb[:, 1, 1])
+    scale = 1.0 + np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + np.sqrt(trace)
+    strict = h < -1e-9 * scale
+    # ∇²_θθ f = −vvᵀ / ‖y‖ in X, v_(j, i) = ŷ⊥_j l_i at vec position 2 + 2 j + i (as support_curvature)
+    norm = np.maximum(np.sqrt(yy), 1e-12)
+    root = np.sqrt(norm)
+    p0, p1 = -y1 / norm, y0 / norm  # ŷ⊥
+    v = np.zeros((K, 6))
+    v[:, 2], v[:, 3], v[:, 4], v[:, 5] = p0 * l0 / root, p0 * l1 / root, p1 * l0 / root, p1 * l1 / root
+    hessian = -v[:, :, None] * v[:, None, :]
+    # − bbᵀ / h where the maximum is strict (h < 0: positive semidefinite)
+    c = tQl / r**3
+    b = np.empty((K, 6))
+    b[:, 0], b[:, 1] = -l1, l0
+    b[:, 2] = c * l0 * y0 - (-l1 * y0 + l0 * u0) / r
+    b[:, 3] = c * l1 * y0 - (l0 * y0 + l1 * u0) / r
+    b[:, 4] = c * l0 * y1 - (-l1 * y1 + l0 * u1) / r
+    b[:, 5] = c * l1 * y1 - (l0 * y1 + l1 * u1) / r
+    weight = np.zeros(K)
+    np.divide(-1.0, h, out=weight, where=strict)
+    b *= np.sqrt(np.abs(weight))[:, None]
+    hessian += b[:, :, None] * b[:, None, :]
     return hessian, strict
 
 

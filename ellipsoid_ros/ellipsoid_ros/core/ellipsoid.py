@@ -853,63 +853,80 @@ def ascend_circle(
         a, b, c = coef
         cos, sin = np.cos(theta), np.sin(theta)
         c2, s2 = cos * cos - sin * sin, 2.0 * sin * cos
-        quad = np.maximum(a + b * c2 + c * s2, 1e-300)
-        root = np.sqrt(quad)
-        dq = 2.0 * (c * c2 - b * s2)
+        wave = b * c2 + c * s2  # lᵀQl − a
+        root = np.sqrt(np.maximum(a + wave, 1e-300))
+        slope = (c * c2 - b * s2) / root  # of sqrt(lᵀQl)
         linear = dx * cos + dy * sin
-        slope = 0.5 * dq / root
-        # (floored: a degenerate Q along l gives quad = 1e-300, whose cube would underflow to 0)
-        bend = 0.25 * (-4.0 * (quad - a) * 2.0 * quad - dq * dq) / np.maximum(quad * root, 1e-300)
+        # −(sqrt(lᵀQl))'' = (2 wave + slope²) / root (root ≥ 1e-150: a degenerate Q along l gives a
+        # large finite or an infinite bend, and then a gradient step, as f'' ≥ 0 does)
+        bend = slope * slope
+        bend += wave
+        bend += wave
+        bend /= root
         return (
             linear - root[0] - root[1],
             dy * cos - dx * sin - slope[0] - slope[1],
-            -linear - bend[0] - bend[1],
+            bend[0] + bend[1] - linear,
         )
 
     theta_all = np.arctan2(l[:, 1], l[:, 0])
-    dx, dy, sc = d[:, 0], d[:, 1], scale
+    dx, dy = d[:, 0], d[:, 1]
     f_all, f1, f2 = terms(theta_all, coef, dx, dy)
-    # The rows still running, as compact arrays (gathering them anew costs more than the step).
+    # The rows still running, as compact arrays (gathering them anew costs more than the step);
+    # a row's angle and value go back into theta_all, f_all when it stops. Per row: the gradient
+    # test, the curvature's ceiling and the rounding slack of the line search.
     active, theta, f = np.arange(K), theta_all.copy(), f_all.copy()
+    limits = np.stack([tol * scale, -1e-8 * scale, 1e-15 * scale])
+
+    def stop(running: np.ndarray) -> bool:
+        """Keep the rows ``running``, the others' results stored; False when none runs."""
+        nonlocal active, theta, f, f1, f2, coef, dx, dy, limits
+        done = ~running
+        theta_all[active[done]], f_all[active[done]] = theta[done], f[done]
+        if not running.any():
+            active, theta, f = active[:0], theta[:0], f[:0]
+            return False
+        active, theta, f, f1, f2 = active[running], theta[running], f[running], f1[running], f2[running]
+        coef, dx, dy, limits = coef[:, :, running], dx[running], dy[running], limits[:, running]
+        return True
+
     for _ in range(max_iter):
-        keep = np.abs(f1) > tol * sc
-        if not keep.all():
-            if not keep.any():
-                break
-            active, theta, f, f1, f2 = active[keep], theta[keep], f[keep], f1[keep], f2[keep]
-            coef, dx, dy, sc = coef[:, :, keep], dx[keep], dy[keep], sc[keep]
-        curvature = np.minimum(f2, -1e-8 * sc)
-        step = np.clip(-f1 / curvature, -0.5, 0.5)
-        t = np.ones(active.size)
-        accepted = np.zeros(active.size, dtype=bool)
-        new: list[FloatArray] | None = None
-        for _ in range(40):
-            trial = theta + t * step
-            tried = [trial, *terms(trial, coef, dx, dy)]
-            good = ~accepted & (tried[1] >= f - 1e-15 * sc)
-            if new is None:
-                if good.all():  # every row took its step at once (the usual case)
-                    new, accepted = tried, good
-                    break
-                new = [theta.copy(), f.copy(), f1.copy(), f2.copy()]
+        keep = np.abs(f1) > limits[0]
+        if not keep.all() and not stop(keep):
+            break
+        step = np.minimum(f2, limits[1])
+        np.divide(f1, step, out=step)
+        np.negative(step, out=step)
+        np.maximum(step, -0.5, out=step)
+        np.minimum(step, 0.5, out=step)
+        trial = theta + step
+        tried = [trial, *terms(trial, coef, dx, dy)]
+        accepted = tried[1] >= f - limits[2]
+        if accepted.all():  # every row took its step at once (the usual case)
+            new = tried
+        else:  # backtracking for the others: up to 40 trials in all, halving t where refused
+            new = [theta.copy(), f.copy(), f1.copy(), f2.copy()]
             for kept, value in zip(new, tried, strict=True):
-                kept[good] = value[good]
-            accepted |= good
-            if accepted.all():
-                break
-            t = np.where(accepted, t, 0.5 * t)
-        assert new is not None
-        theta_all[active], f_all[active] = new[0], new[1]
+                kept[accepted] = value[accepted]
+            t = np.ones(active.size)
+            for _ in range(39):
+                t = np.where(accepted, t, 0.5 * t)
+                trial = theta + t * step
+                tried = [trial, *terms(trial, coef, dx, dy)]
+                good = ~accepted & (tried[1] >= f - limits[2])
+                for kept, value in zip(new, tried, strict=True):
+                    kept[good] = value[good]
+                accepted |= good
+                if accepted.all():
+                    break
         # A row whose accepted angle is the old one to the last bit would repeat this iteration
         # exactly until max_iter (a step below rounding of θ: its gradient test sits below the
         # rounding of f', as for a container squashed to a segment), so it stops here as it is.
         going = accepted & (new[0] != theta)
         theta, f, f1, f2 = new
-        if not going.all():
-            if not going.any():
-                break
-            active, theta, f, f1, f2 = active[going], theta[going], f[going], f1[going], f2[going]
-            coef, dx, dy, sc = coef[:, :, going], dx[going], dy[going], sc[going]
+        if not going.all() and not stop(going):
+            break
+    theta_all[active], f_all[active] = theta, f
     return f_all, np.stack([np.cos(theta_all), np.sin(theta_all)], axis=1)
 
 

@@ -731,10 +731,16 @@ def _scalar_terms(lam: FloatArray, c: FloatArray, rho: float) -> tuple[FloatArra
     """
     lam = np.asarray(lam, dtype=np.float64)
     c = np.asarray(c, dtype=np.float64)
-    active: BoolArray = (lam > 0.0) | (c > 0.0)
+    dual, active = _scalar_duals(lam, c, rho)
     value: FloatArray = np.where(active, lam * c + 0.5 * rho * c * c, 0.0)
-    dual: FloatArray = np.where(active, lam + rho * c, 0.0)
     return value, dual, active
+
+
+def _scalar_duals(lam: FloatArray, c: FloatArray, rho: float) -> tuple[FloatArray, BoolArray]:
+    """The derivatives and the activity mask of :func:`_scalar_terms`, without the terms."""
+    active: BoolArray = (lam > 0.0) | (c > 0.0)
+    dual: FloatArray = np.where(active, lam + rho * c, 0.0)
+    return dual, active
 
 
 def _merit(P: _Problem, v: _Values, mult: _Multipliers) -> float:
@@ -891,7 +897,7 @@ def _derivatives(
     obstacle_hessian: FloatArray | None = None  # (C, nz, nz), the exact curvature of the clearance terms
     if "obstacle" in P.kinds:
         rho = mult.rho["obstacle"]
-        _, dual, active = _scalar_terms(mult.obstacle, v.obstacle, rho)
+        dual, active = _scalar_duals(mult.obstacle, v.obstacle, rho)
         dual = dual * valid[:, None]
         active = active & (valid[:, None] > 0)
         l = v.obstacle_l
@@ -920,7 +926,7 @@ def _derivatives(
         # (5): ∂σmin/∂X = v vᵀ X / σmin = u vᵀ; the convex part of the curvature of r_min − σmin is
         # kept (:func:`_sigma_min_curvature`), the concave part (rotations) is not.
         rho = mult.rho[kind]
-        _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
+        dual, active = _scalar_duals(getattr(mult, kind), getattr(v, kind), rho)
         dual = dual * valid
         active = active & (valid > 0)
         if not np.any(active):
@@ -995,7 +1001,7 @@ def _derivatives(
         if kind not in P.kinds:
             continue
         rho = mult.rho[kind]
-        _, dual, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), rho)
+        dual, active = _scalar_duals(getattr(mult, kind), getattr(v, kind), rho)
         if not np.any(active):
             continue  # (the duals are zero where inactive: nothing to add)
         g = w[:, sl] / bound
@@ -1005,7 +1011,7 @@ def _derivatives(
     # Target set.
     if "target_center" in P.kinds:
         rho = mult.rho["target_center"]
-        _, dual_a, act_a = _scalar_terms(mult.target_center, np.asarray(v.target_center), rho)
+        dual_a, act_a = _scalar_duals(mult.target_center, np.asarray(v.target_center), rho)
         dual_t = float(dual_a)
         g = _target_gradient(P, z[-1], "target_center")
         lz[N] += dual_t * g
@@ -1013,7 +1019,7 @@ def _derivatives(
         lzz[N, idx_z[:n], idx_z[:n]] += max(dual_t, 0.0) / P.eps_q
     if "target_configuration" in P.kinds:
         rho = mult.rho["target_configuration"]
-        _, dual_a, act_a = _scalar_terms(mult.target_configuration, np.asarray(v.target_configuration), rho)
+        dual_a, act_a = _scalar_duals(mult.target_configuration, np.asarray(v.target_configuration), rho)
         g = _target_gradient(P, z[-1], "target_configuration")
         lz[N] += float(dual_a) * g
         lzz[N] += rho * float(act_a) * np.outer(g, g)
@@ -1240,7 +1246,7 @@ def _active_rows(P: _Problem, z: FloatArray, w: FloatArray, v: _Values, mult: _M
         rows += stage.size
 
     for kind in P.kinds:
-        _, _, active = _scalar_terms(getattr(mult, kind), getattr(v, kind), mult.rho[kind])
+        _, active = _scalar_duals(getattr(mult, kind), getattr(v, kind), mult.rho[kind])
         if kind == "obstacle":
             active[0] = False  # the initial state is fixed
             ci, bi = np.nonzero(active)
