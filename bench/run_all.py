@@ -583,7 +583,10 @@ def _busy_section(data: Any) -> list[str]:
 
 
 def _span(values: list[float]) -> str:
-    return "?" if not values else f"{min(values):.0f}–{max(values):.0f}"
+    if not values:
+        return "?"
+    low, high = f"{min(values):.0f}", f"{max(values):.0f}"
+    return low if low == high else f"{low}–{high}"
 
 
 def _heap_section() -> list[str]:
