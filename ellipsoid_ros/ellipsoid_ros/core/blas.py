@@ -6,9 +6,8 @@ calls (a Cholesky factorisation of 234 rows, say) over all cores, and when anoth
 keeps a core busy, as on a robot's computer, its threads wait for the busy one: with one
 of two cores busy, the 3-D cold solve of ``make bench`` took 1.6×, 2.2×, 1.9×, 2.4×, 2.5× and
 2.5× as long (medians of the runs of 2026-12-18 and of 2026-12-21 13:02, 14:48, 15:28, 17:02
-and 18:31;
-the table "Busy machine" of ``bench/RESULTS.md``)
-as with one thread, which costs what it costs on an idle machine.
+and 18:31; the table "Busy machine" of ``bench/RESULTS.md``) as with one thread, which costs
+what it costs on an idle machine.
 
 :func:`limited_threads` sets the count of every OpenBLAS library loaded into the process
 under the names numpy's and SciPy's wheels and Linux distributions give it

@@ -491,8 +491,8 @@ def _signed_distance_hessian_2d(
     X00, X01, X10, X11 = X[:, 0, 0], X[:, 0, 1], X[:, 1, 0], X[:, 1, 1]
     y0, y1 = X00 * l0 + X10 * l1, X01 * l0 + X11 * l1  # Xᵀ l
     u0, u1 = X10 * l0 - X00 * l1, X11 * l0 - X01 * l1  # Xᵀ t, t = (−l1, l0)
-    yy = y0 * y0 + y1 * y1
-    r = np.maximum(np.sqrt(yy), 1e-300)
+    length = np.sqrt(y0 * y0 + y1 * y1)  # ‖Xᵀl‖
+    r = np.maximum(length, 1e-300)
     tQl = u0 * y0 + u1 * y1
     Qbl0, Qbl1 = Qb[:, 0, 0] * l0 + Qb[:, 0, 1] * l1, Qb[:, 1, 0] * l0 + Qb[:, 1, 1] * l1
     s2 = np.sqrt(np.maximum(l0 * Qbl0 + l1 * Qbl1, 1e-300))
@@ -504,7 +504,7 @@ def _signed_distance_hessian_2d(
     scale = 1.0 + np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + np.sqrt(trace)
     strict = h < -1e-9 * scale
     # ∇²_θθ f = −vvᵀ / ‖y‖ in X, v_(j, i) = ŷ⊥_j l_i at vec position 2 + 2 j + i (as support_curvature)
-    norm = np.maximum(np.sqrt(yy), 1e-12)
+    norm = np.maximum(length, 1e-12)
     root = np.sqrt(norm)
     p0, p1 = -y1 / norm, y0 / norm  # ŷ⊥
     v = np.zeros((K, 6))

@@ -15,9 +15,10 @@ imports, with glibc's defaults and with this setting, and what a fault costs the
 heap and are reused: the process keeps the peak of its heap instead (the same table gives the
 peak resident memory either way). This is what real-time ROS 2 nodes do at start to keep page faults
 out of their loops (``mallopt(M_TRIM_THRESHOLD, -1)``, with ``mlockall``, which this does not do).
-It is a setting of the whole process, so only programs call it, never the library: the planner
-node at start, and each child process of ``make bench`` (the project's solver and IPOPT in it
-alike). Elsewhere than with glibc it does nothing and says so.
+It is a setting of the whole process, so only programs call it, never the library: the planner's
+solver process at start (the node's own process when it solves in a thread), and each child
+process of ``make bench`` (the project's solver and IPOPT in it alike). Elsewhere than with
+glibc it does nothing and says so.
 """
 
 from __future__ import annotations
