@@ -420,6 +420,9 @@ def _project_run(
         "message": result.message,
         "own_cost": float(result.cost),
         "warm_multipliers": result.details.get("warm_multipliers"),
+        # Check points beyond the regular ones: added where the certificate failed (or taken over
+        # from the warm start).
+        "extra_check_points": int(result.details.get("extra_check_points", 0)),
         **judged,
     }, result
 

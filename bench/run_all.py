@@ -329,7 +329,10 @@ def _constrained_row(name: str, kind: str, entry: dict[str, Any]) -> str:
         p_cost = _num(project.get("cost"), ".6f")
         p_viol = _violation(project)
         p_iter = str(project.get("iterations", "—"))
-        note = "" if project.get("converged") else "not converged"
+        notes = [] if project.get("converged") else ["not converged"]
+        if project.get("extra_check_points"):
+            notes.append(f"project: +{project['extra_check_points']} check points")
+        note = "; ".join(notes)
     ratio = cmp_.get("time_ratio_ipopt_over_project")
     cost_ratio = cmp_.get("cost_ratio_project_over_ipopt")
     speed_ok = None if ratio is None else ratio >= TARGET_CONSTRAINED_SPEEDUP
@@ -381,7 +384,8 @@ def _constrained_section(data: Any) -> list[str]:
         "Costs are `core.cost.sampled_cost`, "
         "violations `core.certificate.certify` (largest of the five constraint violations, in length "
         "units, between samples too), for both solvers. Warm: both start from the project's cold "
-        "solution of the unperturbed problem.",
+        "solution of the unperturbed problem. The note says how many check points the project "
+        "added (it searches for them only where the certificate of its converged point fails).",
         "",
         *_CONSTRAINED_HEADER,
     ]

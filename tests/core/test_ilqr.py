@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -160,6 +161,61 @@ def test_paper_scenario_is_certified_and_checks_out_independently(
     assert 0.0 <= paper_result.certificate.min_clearance - paper_scenario.constraints.delta < 2 * margin
     # Optimality: the price of the detour over the unconstrained optimum is positive.
     assert paper_result.details["objective"] > free.cost
+
+
+def spy_on(monkeypatch: pytest.MonkeyPatch, name: str) -> list[Any]:
+    """Replace ``ilqr.<name>`` by a wrapper that records what each call returned."""
+    returned: list[Any] = []
+    original = getattr(ilqr, name)
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        returned.append(original(*args, **kwargs))
+        return returned[-1]
+
+    monkeypatch.setattr(ilqr, name, spy)
+    return returned
+
+
+def test_a_certified_converged_point_needs_no_search_between_check_points(
+    paper_scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At 8 check points per step (the default) the converged point's certificate holds, so the
+    search for peaks between the check points is skipped and that certificate, computed once, is
+    the result's."""
+    searches = spy_on(monkeypatch, "_refinement_points")
+    certificates = spy_on(monkeypatch, "certify")
+    result = solve_constrained(paper_scenario)
+    assert result.converged and result.certificate.certified
+    assert searches == [] and certificates == [result.certificate]
+    assert result.details["extra_check_points"] == 0
+    assert_safe(paper_scenario, result)
+
+
+def test_peaks_between_sparse_check_points_get_check_points_of_their_own(
+    paper_scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At one check point per step the clearance dips between them by more than the tolerance:
+    the first converged point's certificate fails, the search adds check points where the dips
+    are, and the plan it then converges to is certified and checks out independently."""
+    searches = spy_on(monkeypatch, "_refinement_points")
+    certificates = spy_on(monkeypatch, "certify")
+    result = solve_constrained(paper_scenario, substeps=1)
+    assert not certificates[0].certified and certificates[0].max_violation["obstacle"] > TOL
+    assert searches and searches[0][0].size > 0
+    assert result.details["extra_check_points"] > 0
+    assert result.certificate is certificates[-1]
+    assert_safe(paper_scenario, result)
+
+
+def test_without_the_certificate_the_search_between_check_points_still_runs(
+    paper_scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    searches = spy_on(monkeypatch, "_refinement_points")
+    certificates = spy_on(monkeypatch, "certify")
+    result = solve_constrained(paper_scenario, certify_result=False)
+    assert result.converged and not result.certificate.certified
+    assert len(searches) == 1 and certificates == []
+    assert independent_violations(paper_scenario, result)["obstacle"] <= TOL
 
 
 def test_gap_is_passed_by_changing_the_shape(gap_result: tuple[Scenario, SolveResult]) -> None:

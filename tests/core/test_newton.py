@@ -130,6 +130,42 @@ def test_row_columns_by_decreasing_stage_skip_nothing_live() -> None:
     assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
 
 
+def test_columns_before_the_earliest_row_ride_on_a_basis() -> None:
+    """With more columns than ``2 nz`` and no row before stage ``s``, the steps before ``s`` carry the
+    unit basis of the states instead of the columns: the same feed-forwards as carrying every
+    column on every step, and the same responses as the dense Hessian."""
+    sc = scenario("paper_obstacle", steps=12)
+    P, der, _ = model_at(sc)
+    H, Gz = dense_hessian(P, der)
+    rng = np.random.default_rng(5)
+    stage = np.concatenate([rng.integers(5, P.N, size=2 * P.nz + 3), [P.N, P.N, 5]])
+    assert stage.size > 2 * P.nz and stage.min() == 5
+    a = rng.normal(size=(stage.size, P.nz + P.nw))
+    a[stage == P.N, P.nz :] = 0.0
+    rows = ilqr._Rows(stage, a, np.zeros(stage.size), np.zeros(stage.size), [])
+    order, position, live = ilqr._column_order(P, rows)
+    extra = ilqr._row_terms(P, rows, order)
+    basis = ilqr._backward(P, der, 0.0, extra, live)
+    carrying = ilqr._backward(P, der, 0.0, extra)
+    assert basis is not None and carrying is not None
+    assert basis.D is not None and carrying.D is not None
+    scale = np.abs(carrying.D).max()
+    assert np.abs(carrying.D[:5, :, 1:]).max() > 1e-3 * scale  # the early steps do carry the rows
+    assert np.allclose(basis.D, carrying.D, rtol=1e-12, atol=1e-12 * scale)
+    assert np.array_equal(basis.K, carrying.K) and np.array_equal(basis.Vzz, carrying.Vzz)
+    dz, dw = ilqr._lq_responses(P, basis)
+    r = np.zeros((P.N * P.nw, stage.size))
+    for i, k in enumerate(stage):
+        r[:, i] = Gz[k].T @ a[i, : P.nz]
+        if k < P.N:
+            r[k * P.nw : (k + 1) * P.nw, i] += a[i, P.nz :]
+    expected = -np.linalg.solve(H, r)
+    got = dw.reshape(P.N * P.nw, stage.size + 1)[:, 1 + position]
+    assert np.allclose(got, expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    states = np.einsum("kzw,wm->kzm", Gz, expected)
+    assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
+
+
 def test_extra_linear_terms_need_the_unregularised_model() -> None:
     P, der, _ = model_at(scenario("paper_obstacle", steps=12))
     extra = (np.zeros((P.N + 1, P.nz, 1)), np.zeros((P.N, P.nw, 1)))

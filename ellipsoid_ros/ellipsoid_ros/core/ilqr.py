@@ -32,8 +32,10 @@ program of the Lagrangian Hessian (with the whole curvature of the clearance and
 with the linearised active constraints, solved through
 one batched Riccati sweep and the dual (non-negative least squares) of its small Schur
 complement, which converge quadratically where the multiplier updates converge linearly.
-After convergence, points where a state constraint peaks between the check points are located
-on a finer grid (parabolic interpolation) and added, and the solve continues. The cost and the
+After convergence the certificate (:func:`.certificate.certify`) judges the path between the
+check points too; where it fails, points where a state constraint peaks between the check
+points are located on a finer grid (parabolic interpolation) and added, and the solve
+continues (a certified point needs none, and is the result with that certificate). The cost and the
 dynamics are quadratic and linear, so with no active constraint one iLQR step is the exact
 discrete DP (MATH §5b), i.e. the paper method with ``γ_b = 0`` and ``zoh``.
 
@@ -142,7 +144,8 @@ class ConstrainedOptions:
         keep pushing the path away from them, so a feasible point is only accepted once they
         have let go (that sum bounds the cost given away by them, to first order).
     max_refinements : int
-        Rounds of added check points where (4)–(6) peak between the regular ones.
+        Rounds of added check points where (4)–(6) peak between the regular ones. A round runs
+        when the converged point's certificate fails (always, with ``certify_result=False``).
     warm_multipliers : bool
         Take the multipliers, penalties and added check points over from a warm start (else
         only its policy, for the initial controls).
@@ -1065,7 +1068,10 @@ def _backward(
     step: a column whose terms are all at stage ``s`` or before (a constraint row of stage
     ``s``, :func:`_row_terms`) is zero in ``V_k`` and ``D_k`` for ``k > s``, so with the columns
     in order of decreasing stage the steps skip the rest (the rows of a long horizon are
-    spread over it, and each step's work grows with the columns it carries).
+    spread over it, and each step's work grows with the columns it carries). The steps before
+    the earliest row's stage carry the unit basis of ``R^nz`` instead of more than ``2 nz``
+    columns (an obstacle halfway along puts every row there; their ``D_k`` are recovered in one
+    product at the end).
     """
     N, nz, nw = P.N, P.nz, P.nw
     ny = nz + nw
@@ -1073,11 +1079,14 @@ def _backward(
     if c and reg:
         raise ValueError("_backward: extra linear terms need the unregularised model (reg = 0)")
     AB = np.hstack([P.Bz, P.Az])  # (nz, ny), w first
-    ABt = np.ascontiguousarray(AB.T)
+    # Q_k = [ℬ 𝒜]ᵀ T_k + L_k = [[ℬ 𝒜]ᵀ | I] [T_k; L_k] with T_k = [V_zz [ℬ 𝒜] | V_z v] of the step
+    # after: one product a step adds the stage terms too (each stage's L_k sits below its T_k in TL).
+    ABtI = np.hstack([AB.T, np.eye(ny)])  # (ny, nz + ny)
     AB1 = np.zeros((nz + 1, ny + 1))
     AB1[:nz, :ny] = AB
     AB1[nz, ny] = 1.0
-    L = np.empty((N, ny, ny + 1 + c))
+    TL = np.empty((N, nz + ny, ny + 1 + c))
+    L = TL[:, nz:]
     L[:, :nw, :nw] = der.lww
     L[:, :nw, nw:ny] = der.lwz
     L[:, :nw, ny] = der.lw
@@ -1091,7 +1100,6 @@ def _backward(
     V = V_all[N]
     V[:, :nz] = der.lzz[N]
     V[:, nz] = der.lz[N]
-    T = np.empty((nz, ny + 1 + c))  # [V_zz [ℬ 𝒜] | V_z v] of the step after
     if extra is not None:
         L[:, :nw, ny + 1 :] = extra[1]
         L[:, nw:, ny + 1 :] = extra[0][:N]
@@ -1100,19 +1108,31 @@ def _backward(
     posv = _POSV
     # Every product writes into its place in the stacks (each numpy call costs microseconds).
     widths = None if live is None else (ny + 1 + np.asarray(live)).tolist()
+    # The steps before the earliest rows' stage ``first`` add no terms to any column, so there each
+    # column's ``v_{k+1}`` and ``D_k`` are linear in its ``v_first``: those steps carry the unit
+    # basis of ``R^nz`` instead of the ``c`` columns, and the columns' ``D_k`` are the basis's
+    # times ``C = [v_first]`` (nz × c), one product for all those steps at the end.
+    first = -1 if widths is None else sum(1 for width in widths if width == ny + 1 + c) - 1
+    compress = first > 0 and c > 2 * nz  # first = -1 without ``live``
+    C = None
+    if compress and widths is not None:
+        widths[:first] = [ny + 1 + nz] * first
     for k in range(N - 1, -1, -1):
         Qa = Qa_all[k]
         V = V_all[k + 1]
+        if compress and k == first - 1:
+            C = V[:, nz + 1 :].copy()
+            V[:, nz + 1 : 2 * nz + 1] = np.eye(nz)
+        T = TL[k, :nz]
         if c:
             width = ny + 1 + c if widths is None else widths[k]
             Qa = Qa[:, :width]
             np.matmul(V[:, :nz], AB, out=T[:, :ny])
             T[:, ny:width] = V[:, nz : width - nw]
-            np.matmul(ABt, T[:, :width], out=Qa)
-            Qa += L[k, :, :width]
+            np.matmul(ABtI, TL[k, :, :width], out=Qa)
         else:
-            np.matmul(ABt, V @ AB1, out=Qa)
-            Qa += L[k]
+            np.matmul(V, AB1, out=T)
+            np.matmul(ABtI, TL[k], out=Qa)
         H = Qa[:nw, :nw] + reg_w if reg else Qa[:nw, :nw]
         _, sol, info = posv(H, Qa[:nw, nw:])
         if info != 0:
@@ -1123,6 +1143,9 @@ def _backward(
         np.subtract(Qa[nw:, nw:], Vk, out=Vk)
         if reg:
             Vk -= reg * (sol[:, :nz].T @ sol)
+    if C is not None:
+        basis = S_all[:first, :, nz + 1 : 2 * nz + 1].copy()
+        np.matmul(basis, C, out=S_all[:first, :, nz + 1 :])
     # Each step's V_zz update is symmetric in exact arithmetic, so V_zz drifts from symmetry by
     # rounding only, which the closed loop's congruence carries back without growth where it is
     # stable; it is made exact once for all steps (symmetrising every step cost two calls a step).
@@ -2133,6 +2156,10 @@ def _solve(
     # warm start is measured against its starting violation.
     previous_viol: dict[str, float] = dict(viol) if newton_first else {}
     refinements = 0
+    # The certificate of the converged point, when it was needed to decide on a refinement (and
+    # the time it took, which ``solve_time_s`` leaves out, as it leaves out the final one).
+    checked: tuple[FloatArray, FloatArray, Certificate] | None = None
+    certify_time = 0.0
     no_model = False
     newton_settled = False
     timed_out = False
@@ -2235,7 +2262,13 @@ def _solve(
         history[-1]["complementarity"] = gap
         settled = gap <= opts.complementarity_tolerance * (1.0 + abs(values.cost))
         if max_v <= accept and inner_ok and inner_tol <= opts.inner_tolerance and settled:
-            if refinements < opts.max_refinements:
+            if refinements < opts.max_refinements and opts.certify_result:
+                # The certificate judges the path between the check points (MATH §6): where it
+                # holds, no peak between them needs a check point, and the search is skipped.
+                tic = time.perf_counter()
+                checked = (z, w, _certificate(scenario, _trajectory(P, z, w), opts))
+                certify_time += time.perf_counter() - tic
+            if refinements < opts.max_refinements and not (checked and checked[2].certified):
                 new_steps, new_fractions = _refinement_points(P, z, w, values)
                 keep = new_fractions > 0  # never the fixed initial state
                 if np.any(keep):
@@ -2305,9 +2338,23 @@ def _solve(
             dV2=0.0,
         )
         converged = False
-    elapsed = time.perf_counter() - start
+    elapsed = time.perf_counter() - start - certify_time
+    own = checked[2] if checked is not None and checked[0] is z and checked[1] is w else None
     result = _result(
-        P, opts, z, w, values, mult, final_bw, converged, iterations, outer, history, elapsed, warm_start
+        P,
+        opts,
+        z,
+        w,
+        values,
+        mult,
+        final_bw,
+        converged,
+        iterations,
+        outer,
+        history,
+        elapsed,
+        warm_start,
+        own,
     )
     result.details["warm_multipliers"] = warm_multipliers
     result.details["nudge"] = nudge
@@ -2601,11 +2648,11 @@ def _result(
     history: list[dict[str, float]],
     elapsed: float,
     warm_start: SolveResult | None,
+    certificate: Certificate | None = None,
 ) -> SolveResult:
+    """The :class:`~.results.SolveResult` of the point ``(z, w)``; ``certificate`` is its own if given."""
     sc = P.scenario
-    q, X = from_vector(z, P.n)
-    u, U = from_vector(w, P.m, P.n)
-    trajectory = Trajectory(t=P.t.copy(), q=q.copy(), X=X.copy(), u=u.copy(), U=U.copy())
+    trajectory = _trajectory(P, z, w)
     policy = FeedbackPolicy(
         t=P.t.copy(),
         z=z.copy(),
@@ -2617,7 +2664,8 @@ def _result(
         nu=P.nu,
         w_hold=_hold_controls(P, z[-1]),
     )
-    certificate = _certificate(sc, trajectory, opts)
+    if certificate is None:
+        certificate = _certificate(sc, trajectory, opts)
     viol = values.violations(P)
     multipliers: dict[str, Any] = {
         "check_times": P.check_t.copy(),
@@ -2677,6 +2725,13 @@ def _result(
         message=message,
         details=details,
     )
+
+
+def _trajectory(P: _Problem, z: FloatArray, w: FloatArray) -> Trajectory:
+    """The point ``(z, w)`` as a :class:`~.results.Trajectory` (copies)."""
+    q, X = from_vector(z, P.n)
+    u, U = from_vector(w, P.m, P.n)
+    return Trajectory(t=P.t.copy(), q=q.copy(), X=X.copy(), u=u.copy(), U=U.copy())
 
 
 def _certificate(scenario: Scenario, trajectory: Trajectory, opts: ConstrainedOptions) -> Certificate:
