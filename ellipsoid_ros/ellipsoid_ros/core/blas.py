@@ -4,9 +4,9 @@ The constrained method's linear algebra is small: 6 × 6 to 24 × 24 stage matri
 dense matrix of a few hundred rows per Newton step. OpenBLAS splits the larger of those
 calls (a Cholesky factorisation of 234 rows, say) over all cores, and when another process
 keeps a core busy, as on a robot's computer, its threads wait for the busy one: with one
-of two cores busy, the 3-D cold solve of ``make bench`` took 1.6×, 2.2×, 1.9×, 2.4×, 2.5× and
-2.5× as long (medians of the runs of 2026-12-18 and of 2026-12-21 13:02, 14:48, 15:28, 17:02
-and 18:31; the table "Busy machine" of ``bench/RESULTS.md``) as with one thread, which costs
+of two cores busy, the 3-D cold solve of ``make bench`` took 1.6×, 2.2×, 1.9×, 2.4×, 2.5×,
+2.5× and 1.2× as long (medians of the runs of 2026-12-18 and of 2026-12-21 13:02, 14:48, 15:28,
+17:02, 18:31 and 20:07; the table "Busy machine" of ``bench/RESULTS.md``) as with one thread, which costs
 what it costs on an idle machine.
 
 :func:`limited_threads` sets the count of every OpenBLAS library loaded into the process

@@ -190,8 +190,8 @@ class ConstrainedOptions:
         Gauss–Newton model, :func:`_newton_model`); not tried with more than
         600 active constraint rows. Measured (``make bench``, the table
         "Newton steps on and off" of ``bench/RESULTS.md``, 26 problems, cold): iterations
-        without / with 3.3× (median; paper 20 → 5, 3-D 43 → 8), time 1.0× to 4.0× (run of
-        2026-12-21 18:31).
+        without / with 3.3× (median; paper 20 → 5, 3-D 43 → 8), time 0.9× to 3.9× (run of
+        2026-12-21 20:07).
     newton_violation : float
         Largest violation (length units) at which the Newton steps are tried; further out the
         linearised active set is not yet worth a step. The inner iLQR loop hands over to them
@@ -205,9 +205,9 @@ class ConstrainedOptions:
         matrices are small, and with OpenBLAS's default of one thread per core a busy core
         makes its larger calls wait: measured (``make bench``, "Busy machine" in
         ``bench/RESULTS.md``), the 3-D cold solve beside a process that keeps one of two
-        cores busy took 178 ms with one thread and 442 ms with OpenBLAS's default (medians,
-        run of 2026-12-21 18:31; the default took 1.6× to 2.5× as long in the six runs since
-        2026-12-18); on the idle machine 186 and 354 ms.
+        cores busy took 186 ms with one thread and 228 ms with OpenBLAS's default (medians,
+        run of 2026-12-21 20:07; the default took 1.2× to 2.5× as long in the seven runs since
+        2026-12-18); on the idle machine 193 and 254 ms.
     time_limit : float or None
         Wall-clock seconds the whole solve may take (its fallback attempts included); ``None``
         means no limit. Checked before each iteration: when the time is up, the solve stops
