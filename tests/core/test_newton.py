@@ -95,13 +95,32 @@ def test_lq_responses_apply_the_inverse_of_the_dense_hessian() -> None:
     assert np.allclose(dz, np.einsum("kzw,wm->kzm", Gz, expected), atol=1e-9 * np.abs(dz).max())
 
 
+def assert_dense_responses(
+    P: ilqr._Problem, der: ilqr._Derivatives, rows: ilqr._Rows, position: np.ndarray, bw: ilqr._Backward
+) -> None:
+    """The forward sweep of ``bw`` (given the rows as extra columns) answers every row as the dense
+    Hessian does: row ``i``'s column ``1 + position[i]`` is ``−H⁻¹`` of its linear term."""
+    H, Gz = dense_hessian(P, der)
+    dz, dw = ilqr._lq_responses(P, bw)
+    # Row i's linear term: a_z at z_{stage}, a_w at w_{stage}; through the dynamics onto w.
+    r = np.zeros((P.N * P.nw, rows.stage.size))
+    for i, k in enumerate(rows.stage):
+        r[:, i] = Gz[k].T @ rows.a[i, : P.nz]
+        if k < P.N:
+            r[k * P.nw : (k + 1) * P.nw, i] += rows.a[i, P.nz :]
+    expected = -np.linalg.solve(H, r)
+    got = dw.reshape(P.N * P.nw, rows.stage.size + 1)[:, 1 + position]
+    assert np.allclose(got, expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    states = np.einsum("kzw,wm->kzm", Gz, expected)
+    assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
+
+
 def test_row_columns_by_decreasing_stage_skip_nothing_live() -> None:
     """The Newton step's rows as extra columns by decreasing stage, each step of the backward pass
     carrying only the rows of its stage and later: the same feed-forwards as all columns on every
     step, and the same responses as the dense Hessian, row by row through ``position``."""
     sc = scenario("paper_obstacle", steps=12)
     P, der, _ = model_at(sc)
-    H, Gz = dense_hessian(P, der)
     rng = np.random.default_rng(11)
     stage = np.array([3, P.N, 0, 7, 3, 11, P.N, 5])  # unsorted, repeated, t1 and the fixed start
     a = rng.normal(size=(stage.size, P.nz + P.nw))
@@ -116,18 +135,7 @@ def test_row_columns_by_decreasing_stage_skip_nothing_live() -> None:
     assert skipping is not None and carrying is not None
     assert skipping.D is not None and carrying.D is not None
     assert np.allclose(skipping.D, carrying.D, rtol=1e-12, atol=1e-12 * np.abs(carrying.D).max())
-    dz, dw = ilqr._lq_responses(P, skipping)
-    # Row i's linear term: a_z at z_{stage}, a_w at w_{stage}; through the dynamics onto w.
-    r = np.zeros((P.N * P.nw, stage.size))
-    for i, k in enumerate(stage):
-        r[:, i] = Gz[k].T @ a[i, : P.nz]
-        if k < P.N:
-            r[k * P.nw : (k + 1) * P.nw, i] += a[i, P.nz :]
-    expected = -np.linalg.solve(H, r)
-    got = dw.reshape(P.N * P.nw, stage.size + 1)[:, 1 + position]
-    assert np.allclose(got, expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
-    states = np.einsum("kzw,wm->kzm", Gz, expected)
-    assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
+    assert_dense_responses(P, der, rows, position, skipping)
 
 
 def test_columns_before_the_earliest_row_ride_on_a_basis() -> None:
@@ -136,7 +144,6 @@ def test_columns_before_the_earliest_row_ride_on_a_basis() -> None:
     column on every step, and the same responses as the dense Hessian."""
     sc = scenario("paper_obstacle", steps=12)
     P, der, _ = model_at(sc)
-    H, Gz = dense_hessian(P, der)
     rng = np.random.default_rng(5)
     stage = np.concatenate([rng.integers(5, P.N, size=2 * P.nz + 3), [P.N, P.N, 5]])
     assert stage.size > 2 * P.nz and stage.min() == 5
@@ -153,17 +160,7 @@ def test_columns_before_the_earliest_row_ride_on_a_basis() -> None:
     assert np.abs(carrying.D[:5, :, 1:]).max() > 1e-3 * scale  # the early steps do carry the rows
     assert np.allclose(basis.D, carrying.D, rtol=1e-12, atol=1e-12 * scale)
     assert np.array_equal(basis.K, carrying.K) and np.array_equal(basis.Vzz, carrying.Vzz)
-    dz, dw = ilqr._lq_responses(P, basis)
-    r = np.zeros((P.N * P.nw, stage.size))
-    for i, k in enumerate(stage):
-        r[:, i] = Gz[k].T @ a[i, : P.nz]
-        if k < P.N:
-            r[k * P.nw : (k + 1) * P.nw, i] += a[i, P.nz :]
-    expected = -np.linalg.solve(H, r)
-    got = dw.reshape(P.N * P.nw, stage.size + 1)[:, 1 + position]
-    assert np.allclose(got, expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
-    states = np.einsum("kzw,wm->kzm", Gz, expected)
-    assert np.allclose(dz[:, :, 1 + position], states, atol=1e-9 * np.abs(states).max())
+    assert_dense_responses(P, der, rows, position, basis)
 
 
 def test_extra_linear_terms_need_the_unregularised_model() -> None:
