@@ -2262,23 +2262,24 @@ def _solve(
         history[-1]["complementarity"] = gap
         settled = gap <= opts.complementarity_tolerance * (1.0 + abs(values.cost))
         if max_v <= accept and inner_ok and inner_tol <= opts.inner_tolerance and settled:
-            if refinements < opts.max_refinements and opts.certify_result:
-                # The certificate judges the path between the check points (MATH §6): where it
-                # holds, no peak between them needs a check point, and the search is skipped.
-                tic = time.perf_counter()
-                checked = (z, w, _certificate(scenario, _trajectory(P, z, w), opts))
-                certify_time += time.perf_counter() - tic
-            if refinements < opts.max_refinements and not (checked and checked[2].certified):
-                new_steps, new_fractions = _refinement_points(P, z, w, values)
-                keep = new_fractions > 0  # never the fixed initial state
-                if np.any(keep):
-                    refinements += 1
-                    _add_points(P, mult, new_steps[keep], new_fractions[keep])
-                    values = _values(P, z, w, None, mult.obstacle > 0)
-                    merit = _merit(P, values, mult)
-                    viol = values.violations(P)
-                    previous_viol = {}
-                    continue
+            if refinements < opts.max_refinements:
+                if opts.certify_result:
+                    # The certificate judges the path between the check points (MATH §6): where
+                    # it holds, no peak between them needs a check point, and the search is skipped.
+                    tic = time.perf_counter()
+                    checked = (z, w, _certificate(scenario, _trajectory(P, z, w), opts))
+                    certify_time += time.perf_counter() - tic
+                if checked is None or not checked[2].certified:
+                    new_steps, new_fractions = _refinement_points(P, z, w, values)
+                    keep = new_fractions > 0  # never the fixed initial state
+                    if np.any(keep):
+                        refinements += 1
+                        _add_points(P, mult, new_steps[keep], new_fractions[keep])
+                        values = _values(P, z, w, None, mult.obstacle > 0)
+                        merit = _merit(P, values, mult)
+                        viol = values.violations(P)
+                        previous_viol = {}
+                        continue
             converged = True
             break
         # ---- outer update: Newton steps once nearly feasible, else first-order multipliers
