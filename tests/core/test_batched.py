@@ -111,6 +111,19 @@ def test_affine_sweep_equals_the_step_by_step_loop(rng: np.random.Generator) -> 
     np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
 
 
+def test_affine_sweep_of_columns_sweeps_each_column(rng: np.random.Generator) -> None:
+    """``e (N, n, c)``: each column is the sweep of its own ``e[:, :, j]`` from ``x0[:, j]``."""
+    N, n, c = 100, 6, 5
+    F = np.eye(n) + 0.05 * rng.normal(size=(N, n, n))
+    e = rng.normal(size=(N, n, c))
+    x0 = rng.normal(size=(n, c))
+    x = batched.affine_sweep(F, e, x0)
+    assert x.shape == (N + 1, n, c)
+    for j in range(c):
+        expected = plain_sweep(F, e[:, :, j], x0[:, j])
+        np.testing.assert_allclose(x[:, :, j], expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
 def test_affine_sweep_steps_one_by_one_when_the_scan_breaks_the_steps(
     rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -128,6 +141,15 @@ def test_affine_sweep_steps_one_by_one_when_the_scan_breaks_the_steps(
     monkeypatch.setattr(batched, "prefix_compose", off)
     x = batched.affine_sweep(F, e, x0)
     assert np.array_equal(x, plain_sweep_out(F, e, x0))  # the plain loop's result, to the bit
+    # The same for columns: one column's scan off is enough to step them all one by one.
+    E = np.stack([e, -e], axis=2)
+    X0 = np.stack([x0, -x0], axis=1)
+    X = batched.affine_sweep(F, E, X0)
+    stepped = np.empty_like(X)
+    stepped[0] = X0
+    for k in range(N):
+        stepped[k + 1] = F[k] @ stepped[k] + E[k]
+    assert np.array_equal(X, stepped)
 
 
 def plain_sweep_out(F: np.ndarray, e: np.ndarray, x0: np.ndarray) -> np.ndarray:

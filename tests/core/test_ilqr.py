@@ -551,6 +551,60 @@ def test_warm_start_after_the_obstacle_moved_a_little_into_the_path_keeps_the_mu
     assert abs(warm.details["objective"] - cold.details["objective"]) <= 1e-6 * cold.details["objective"]
 
 
+def test_a_warm_start_starts_its_clearances_from_the_previous_directions(
+    paper_scenario: Scenario, paper_result: SolveResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The first evaluation of a warm start begins the exact ``sd`` at the previous solve's directions
+    (mapped by time and name; none for a new obstacle). Only the start of the ascent changes."""
+    rock = paper_scenario.obstacles[0]
+    across = np.array([-1.0, 1.0]) / math.sqrt(2.0)
+    into = paper_scenario.replace(obstacles=(dataclasses.replace(rock, center=rock.center - 0.02 * across),))
+    previous = paper_result.details["multipliers"]["obstacle_directions"]
+    assert previous.shape == (paper_result.details["multipliers"]["check_times"].size, 1, 2)
+    assert np.allclose(np.linalg.norm(previous, axis=2), 1.0)
+    starts: list[Any] = []
+    original = ilqr._values
+
+    def spy(P: Any, z: Any, w: Any, l0: Any, exact: Any = None) -> Any:
+        starts.append(l0)
+        return original(P, z, w, l0, exact)
+
+    monkeypatch.setattr(ilqr, "_values", spy)
+    warm = solve_constrained(into, warm_start=paper_result)
+    assert np.array_equal(starts[0], previous)  # same grid, same obstacle
+    # Without the directions the first evaluation searches from scratch, to the same solution.
+    bare = dataclasses.replace(paper_result, details=dict(paper_result.details))
+    bare.details["multipliers"] = {
+        k: v for k, v in paper_result.details["multipliers"].items() if k != "obstacle_directions"
+    }
+    starts.clear()
+    without = solve_constrained(into, warm_start=bare)
+    assert starts[0] is None
+    assert without.iterations == warm.iterations and warm.certificate.certified
+    objective = without.details["objective"]
+    assert abs(warm.details["objective"] - objective) <= 1e-9 * objective
+    # Another grid, and an obstacle the previous solve did not have: it gets no start.
+    k = 30
+    added = Obstacle(
+        center=np.array([3.0, 3.3]),
+        configuration=0.04 * np.eye(2),
+        velocity=np.zeros(2),
+        gamma=0.0,
+        name="new",
+    )
+    tr = paper_result.trajectory
+    later = paper_scenario.replace(
+        t0=float(tr.t[k]), steps=50, q0=tr.q[k], X0=tr.X[k], obstacles=(added, rock)
+    )
+    P = ilqr._problem(later, ilqr.ConstrainedOptions())
+    l0 = ilqr._warm_directions(P, paper_result)
+    assert l0 is not None and l0.shape == (P.points, 2, 2)
+    assert not np.any(l0[:, 0])
+    old_t = paper_result.details["multipliers"]["check_times"]
+    nearest = np.abs(old_t[None, :] - P.check_t[:, None]).argmin(axis=1)
+    assert np.array_equal(l0[:, 1], previous[nearest, 0])
+
+
 def test_warm_controls_of_a_shifted_replan_are_the_policy_stepped(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:

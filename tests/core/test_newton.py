@@ -67,13 +67,14 @@ def dense_hessian(P: ilqr._Problem, der: ilqr._Derivatives) -> tuple[np.ndarray,
     return H, Gz
 
 
-def test_lq_responses_apply_the_inverse_of_the_dense_hessian() -> None:
+@pytest.mark.parametrize("M", [4, 20])  # swept by the scan, and by the loop
+def test_lq_responses_apply_the_inverse_of_the_dense_hessian(M: int) -> None:
+    assert (M + 1 <= ilqr._SCAN_COLUMNS) == (M == 4)
     sc = scenario("paper_obstacle", steps=12)
     P, der, bw = model_at(sc)
     H, Gz = dense_hessian(P, der)
     assert np.linalg.eigvalsh(0.5 * (H + H.T)).min() > 0.0
     rng = np.random.default_rng(3)
-    M = 4
     Rz = rng.normal(size=(P.N + 1, P.nz, M))
     Rw = rng.normal(size=(P.N, P.nw, M))
     extended = ilqr._backward(P, der, 0.0, (Rz, Rw))

@@ -1342,6 +1342,12 @@ def _column_order(P: _Problem, rows: _Rows) -> tuple[np.ndarray, np.ndarray, np.
     return order, position, live
 
 
+#: Up to this many columns :func:`_lq_responses` sweeps by :func:`.batched.affine_sweep` (a scan's
+#: ``log₂ N`` products grow with the columns, the loop's ``N`` small ones hardly do: on 100 steps
+#: of 6 × 6 the scan took 0.26 ms for 11 columns against the loop's 0.42, 1.5 ms for 93 against 0.29).
+_SCAN_COLUMNS = 16
+
+
 def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     """Minimisers of the backward pass's quadratic model with other linear terms, many at once.
 
@@ -1350,7 +1356,8 @@ def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     ``D_k = −Q_ww⁻¹ (r_w + ℬᵀ v_{k+1})`` and ``v_k = r_z + 𝒜ᵀ v_{k+1} + K_kᵀ (r_w + ℬᵀ v_{k+1})``
     (as ``K_kᵀ Q_ww = −Q_zw``), the sweep that :func:`_backward` runs for ``(l_z, l_w)``. Returns
     the minimising ``δz (N + 1, nz, 1 + c)`` (``δz_0 = 0``) and ``δw (N, nw, 1 + c)``, with
-    ``δw_k = D_k + K_k δz_k`` and ``δz_{k+1} = (𝒜 + ℬ K_k) δz_k + ℬ D_k``.
+    ``δw_k = D_k + K_k δz_k`` and ``δz_{k+1} = (𝒜 + ℬ K_k) δz_k + ℬ D_k`` (a scan for at most
+    :data:`_SCAN_COLUMNS` columns, else a loop).
     """
     assert bw.D is not None
     N, nz = P.N, P.nz
@@ -1358,11 +1365,14 @@ def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     D = bw.D
     F = P.Az + np.matmul(P.Bz, K)
     E = np.matmul(P.Bz, D)
-    dz = np.empty((N + 1, nz, D.shape[2]))
-    dz[0] = 0.0
-    for k in range(N):
-        np.matmul(F[k], dz[k], out=dz[k + 1])
-        dz[k + 1] += E[k]
+    if D.shape[2] <= _SCAN_COLUMNS:
+        dz = affine_sweep(F, E, np.zeros((nz, D.shape[2])))
+    else:
+        dz = np.empty((N + 1, nz, D.shape[2]))
+        dz[0] = 0.0
+        for k in range(N):
+            np.matmul(F[k], dz[k], out=dz[k + 1])
+            dz[k + 1] += E[k]
     dw = D + np.matmul(K, dz[:N])
     return dz, dw
 
@@ -1743,11 +1753,7 @@ def _warm_controls_affine(P: _Problem, policy: FeedbackPolicy) -> FloatArray | N
     K = policy.K[k]
     c = w_ref - np.einsum("kij,kj->ki", K, z_ref)
     F = P.Az + P.Bz @ K
-    g = c @ P.Bz.T
-    z = np.empty((P.N, P.nz))
-    z[0] = P.z0
-    for i in range(P.N - 1):
-        z[i + 1] = F[i] @ z[i] + g[i]
+    z = affine_sweep(F[:-1], c[:-1] @ P.Bz.T, P.z0)
     w: FloatArray = c + np.einsum("kij,kj->ki", K, z)
     m = P.m
     if (math.isfinite(policy.mu) and float(np.linalg.norm(w[:, :m], axis=1).max()) > policy.mu) or (
@@ -1811,6 +1817,29 @@ def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOp
     return mult
 
 
+def _warm_directions(P: _Problem, previous: SolveResult) -> FloatArray | None:
+    """Starting directions for the clearances: the previous solve's, mapped by time and name.
+
+    ``(points, n_obstacles, n)``, zero (no start: :func:`.constraints.signed_distance_batch`
+    then searches as without one) for an obstacle the previous solve did not have; ``None``
+    without obstacles or when the previous result carries no directions.
+    """
+    data = previous.details.get("multipliers")
+    if not P.nb or not isinstance(data, dict) or "obstacle_directions" not in data:
+        return None
+    old = np.asarray(data["obstacle_directions"], dtype=np.float64)
+    old_t = np.asarray(data["check_times"])
+    old_names = list(data.get("obstacle_names", ()))
+    if old.shape != (old_t.size, len(old_names), P.n):
+        return None
+    ic = _nearest(old_t, P.check_t)
+    l0 = np.zeros((P.points, P.nb, P.n))
+    for b, obstacle in enumerate(P.scenario.obstacles):
+        if obstacle.name in old_names:
+            l0[:, b] = old[ic, old_names.index(obstacle.name)]
+    return l0
+
+
 # --------------------------------------------------------------------------- the solver
 
 
@@ -1869,7 +1898,9 @@ def solve_constrained(
         multipliers (``obstacle`` ``(points, n_obstacles)``, ``size_max``/``size_min``
         ``(points,)``, ``control_u``/``control_U`` ``(N,)``, targets scalars), with
         ``"check_times"`` ``(points,)``, ``"step_times"``, ``"obstacle_names"``,
-        ``"base_points"`` and ``"penalties"``.
+        ``"base_points"``, ``"penalties"`` and ``"obstacle_directions"`` ``(points,
+        n_obstacles, n)`` (the unit directions ``l`` of the clearances at the check points,
+        where a warm start's exact ``sd`` starts).
 
     Notes
     -----
@@ -2123,7 +2154,9 @@ def _solve(
     if mult is None:
         mult = _Multipliers.zeros(P, opts.penalty_initial)
     z = _simulate(P, w)
-    values = _values(P, z, w, None, mult.obstacle > 0)
+    # A warm start's clearances start from the previous solve's directions (its path is near).
+    l0 = None if warm_start is None else _warm_directions(P, warm_start)
+    values = _values(P, z, w, l0, mult.obstacle > 0)
     newton_first = False
     if warm_multipliers == "kept" and not _multipliers_fit(P, values, mult, opts.warm_multiplier_violation):
         # The active set has changed; see ConstrainedOptions.warm_multiplier_violation.
@@ -2628,8 +2661,10 @@ def _update_multipliers(P: _Problem, v: _Values, mult: _Multipliers) -> None:
 
 
 def _hold_controls(P: _Problem, z_N: FloatArray) -> FloatArray:
-    """``w`` with ``𝒜 z_N + ℬ w = 0`` in least squares (holds the terminal state)."""
+    """``w`` with ``𝒜 z_N + ℬ w = 0`` in least squares (holds the terminal state; zero for ``A = 0``)."""
     sc = P.scenario
+    if not np.any(sc.A):
+        return np.zeros(P.nw)
     q, X = from_vector(z_N, P.n)
     pinv = np.linalg.pinv(sc.B)
     return to_vector(-pinv @ sc.A @ q, -pinv @ sc.A @ X)
@@ -2676,6 +2711,7 @@ def _result(
         "step": P.h,
         "obstacle_names": tuple(ob.name for ob in sc.obstacles),
         "penalties": dict(mult.rho),
+        "obstacle_directions": values.obstacle_l.copy(),
     }
     for kind in P.kinds:
         value = getattr(mult, kind)
