@@ -357,8 +357,8 @@ def test_active_rows_are_the_constraint_gradients_at_their_stage() -> None:
 
 
 def test_far_points_are_judged_by_a_lower_bound_of_the_signed_distance() -> None:
-    """Points the solver does not evaluate exactly (inactive by a wide margin) get a constraint value no
-    smaller than the exact one: the bound never hides a violation, and such points are inactive."""
+    """Points the solver does not evaluate exactly (the bound proves them inactive) get a constraint value
+    no smaller than the exact one: the bound never hides a violation, and such points are inactive."""
     from ellipsoid_ros.core.ellipsoid import signed_distances
 
     sc = scenario("paper_obstacle", steps=40)

@@ -616,8 +616,13 @@ def _obstacle_forms(l: FloatArray, Q_b: FloatArray) -> FloatArray:
     return forms
 
 
-#: Points whose ball-bound clearance exceeds the bound by this much skip the exact signed distance.
-_FAR = 0.25
+#: Pairs whose lower bound of ``sd`` proves the (tightened) clearance met by more than this, and that
+#: carry no multiplier, skip the exact signed distance (:func:`_values`). Every use of a clearance
+#: value away from a multiplier is through ``max(c, 0)`` (the merit, the violations, the active
+#: set, the multiplier update), so the bound serves as well there. (Against a margin of 0.25, which
+#: evaluated far more pairs exactly: the same iterations and objectives to 7e-16 in all 20 problems
+#: of the bench's main table, in 0.90–1.06 of the time, the least with 5 obstacles.)
+_FAR = 1e-6
 
 
 #: Size-bound values (length units) above ``−_SIZE_SCREEN`` get LAPACK's eigenvalues in 3-D.
@@ -659,8 +664,8 @@ def _values(
     else:
         lam_Q, V = _eigenvalues(P, Qc), None
     if nb:
-        # Far from an obstacle a lower bound of sd is enough: such points are inactive by a wide
-        # margin and carry no multiplier. The bound is the support function's value at the
+        # Where a lower bound of sd proves the clearance met (and no multiplier sits) the bound is
+        # enough: such points are inactive (see _FAR). The bound is the support function's value at the
         # direction between the centres, sd ≥ ⟨l, d⟩ − sqrt(lᵀQl) − sqrt(lᵀQ_b l) for l = d / ‖d‖
         # (MATH §3: sd is the maximum over unit l), which is never below the ball bound.
         diff = qc[:, None, :] - P.q_b
