@@ -435,6 +435,17 @@ def replan_later(scenario: Scenario, result: SolveResult, k: int) -> Scenario:
     return scenario.replace(t0=float(tr.t[k]), steps=scenario.steps - k, q0=tr.q[k], X0=tr.X[k])
 
 
+def new_obstacle() -> Obstacle:
+    """A small ball near the paper path that the paper scenario does not have."""
+    return Obstacle(
+        center=np.array([3.0, 3.3]),
+        configuration=0.04 * np.eye(2),
+        velocity=np.zeros(2),
+        gamma=0.0,
+        name="new",
+    )
+
+
 def test_warm_start_from_a_shifted_earlier_solution(
     paper_scenario: Scenario, paper_result: SolveResult
 ) -> None:
@@ -458,13 +469,7 @@ def test_warm_start_on_another_grid_with_a_moved_and_an_added_obstacle(
     k = 30
     tr = paper_result.trajectory
     moved = dataclasses.replace(paper_scenario.obstacles[0], center=paper_scenario.obstacles[0].center + 0.05)
-    added = Obstacle(
-        center=np.array([3.0, 3.3]),
-        configuration=0.04 * np.eye(2),
-        velocity=np.zeros(2),
-        gamma=0.0,
-        name="new",
-    )
+    added = new_obstacle()
     sc = paper_scenario.replace(
         t0=float(tr.t[k]), steps=50, q0=tr.q[k] + 0.01, X0=tr.X[k], obstacles=(moved, added)
     )  # 50 steps over the remaining 0.7: another step length
@@ -585,13 +590,7 @@ def test_a_warm_start_starts_its_clearances_from_the_previous_directions(
     assert abs(warm.details["objective"] - objective) <= 1e-9 * objective
     # Another grid, and an obstacle the previous solve did not have: it gets no start.
     k = 30
-    added = Obstacle(
-        center=np.array([3.0, 3.3]),
-        configuration=0.04 * np.eye(2),
-        velocity=np.zeros(2),
-        gamma=0.0,
-        name="new",
-    )
+    added = new_obstacle()
     tr = paper_result.trajectory
     later = paper_scenario.replace(
         t0=float(tr.t[k]), steps=50, q0=tr.q[k], X0=tr.X[k], obstacles=(added, rock)
