@@ -127,7 +127,8 @@ def test_affine_sweep_of_columns_sweeps_each_column(rng: np.random.Generator) ->
 def test_affine_sweep_steps_one_by_one_when_the_scan_breaks_the_steps(
     rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A scan whose result does not satisfy every step (here: one made 1e-11 off) is not used."""
+    """A scan whose result does not satisfy every step (here: one made 1e-11 off) is not used; with
+    ``scan=False`` the loop runs without one."""
     N, n = 40, 4
     F = np.eye(n) + 0.1 * rng.normal(size=(N, n, n))
     e = rng.normal(size=(N, n))
@@ -138,6 +139,7 @@ def test_affine_sweep_steps_one_by_one_when_the_scan_breaks_the_steps(
         Ms, bs = real(M, b)
         return Ms, bs * (1.0 + 1e-11)
 
+    assert np.array_equal(batched.affine_sweep(F, e, x0, scan=False), plain_sweep_out(F, e, x0))
     monkeypatch.setattr(batched, "prefix_compose", off)
     x = batched.affine_sweep(F, e, x0)
     assert np.array_equal(x, plain_sweep_out(F, e, x0))  # the plain loop's result, to the bit

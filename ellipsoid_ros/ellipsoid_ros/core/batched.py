@@ -183,29 +183,31 @@ def prefix_compose(M: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray
 SWEEP_RTOL = 1e-13
 
 
-def affine_sweep(F: FloatArray, e: FloatArray, x0: FloatArray) -> FloatArray:
+def affine_sweep(F: FloatArray, e: FloatArray, x0: FloatArray, *, scan: bool = True) -> FloatArray:
     """``x_0 = x0``, ``x_{k+1} = F_k x_k + e_k`` for ``F (N, n, n)``, ``e (N, n)``: ``x (N + 1, n)``.
 
     Also for ``c`` columns at once: ``e (N, n, c)``, ``x0 (n, c)``, ``x (N + 1, n, c)``.
     By :func:`prefix_compose`, kept if every step holds to :data:`SWEEP_RTOL` relative to its
     own terms (``max(1, ‖x_k‖∞, ‖x_{k+1}‖∞, ‖e_k‖∞)``, each column's max-norm taken over
     the column's rows); else (a loop so unstable, or so transiently growing, that the products'
-    rounding shows) the plain loop, one step after the other.
+    rounding shows) the plain loop, one step after the other. ``scan=False``: the plain loop
+    at once (for many columns, whose scan products cost more than the loop's ``N`` small ones).
     """
     columns = e.ndim == 3
     E = e if columns else e[:, :, None]
     N = E.shape[0]
     x = np.empty((N + 1, *E.shape[1:]))
     x[0] = x0 if columns else np.asarray(x0)[:, None]
-    with np.errstate(all="ignore"):
-        Ms, bs = prefix_compose(F, E)
-        np.matmul(Ms, x[0], out=x[1:])
-        x[1:] += bs
-        residual = np.abs(x[1:] - np.matmul(F, x[:-1]) - E).max(axis=1)
-        size = np.abs(x).max(axis=1)
-        scale = np.maximum(np.maximum(size[:-1], size[1:]), np.maximum(np.abs(E).max(axis=1), 1.0))
-        if bool(np.all(residual <= SWEEP_RTOL * scale)):  # (False for NaN: the loop then says it)
-            return x if columns else x[:, :, 0]
+    if scan:
+        with np.errstate(all="ignore"):
+            Ms, bs = prefix_compose(F, E)
+            np.matmul(Ms, x[0], out=x[1:])
+            x[1:] += bs
+            residual = np.abs(x[1:] - np.matmul(F, x[:-1]) - E).max(axis=1)
+            size = np.abs(x).max(axis=1)
+            scale = np.maximum(np.maximum(size[:-1], size[1:]), np.maximum(np.abs(E).max(axis=1), 1.0))
+            if bool(np.all(residual <= SWEEP_RTOL * scale)):  # (False for NaN: the loop then says it)
+                return x if columns else x[:, :, 0]
     for k in range(N):
         np.matmul(F[k], x[k], out=x[k + 1])
         x[k + 1] += E[k]

@@ -1370,14 +1370,7 @@ def _lq_responses(P: _Problem, bw: _Backward) -> tuple[FloatArray, FloatArray]:
     D = bw.D
     F = P.Az + np.matmul(P.Bz, K)
     E = np.matmul(P.Bz, D)
-    if D.shape[2] <= _SCAN_COLUMNS:
-        dz = affine_sweep(F, E, np.zeros((nz, D.shape[2])))
-    else:
-        dz = np.empty((N + 1, nz, D.shape[2]))
-        dz[0] = 0.0
-        for k in range(N):
-            np.matmul(F[k], dz[k], out=dz[k + 1])
-            dz[k + 1] += E[k]
+    dz = affine_sweep(F, E, np.zeros((nz, D.shape[2])), scan=D.shape[2] <= _SCAN_COLUMNS)
     dw = D + np.matmul(K, dz[:N])
     return dz, dw
 
