@@ -621,7 +621,7 @@ def _obstacle_forms(l: FloatArray, Q_b: FloatArray) -> FloatArray:
 #: value away from a multiplier is through ``max(c, 0)`` (the merit, the violations, the active
 #: set, the multiplier update), so the bound serves as well there. (Against a margin of 0.25, which
 #: evaluated far more pairs exactly: the same iterations and objectives to 7e-16 in all 20 problems
-#: of the bench's main table, in 0.90–1.06 of the time, the least with 5 obstacles.)
+#: of the bench's main table, in 0.90–1.09 of the time, mostly below 1, the least with 5 obstacles.)
 _FAR = 1e-6
 
 
