@@ -1793,12 +1793,8 @@ def _warm_multipliers(P: _Problem, previous: SolveResult, options: ConstrainedOp
     ratio = spacing_new / spacing_old
     ic = _nearest(old_t, P.check_t)
     ik = _nearest(old_step_t, P.t[:-1])
-    names = [ob.name for ob in P.scenario.obstacles]
-    old_names = list(data.get("obstacle_names", ()))
     if "obstacle" in P.kinds and "obstacle" in data:
-        for b, name in enumerate(names):
-            if name in old_names:
-                mult.obstacle[:, b] = ratio * np.asarray(data["obstacle"])[ic, old_names.index(name)]
+        mult.obstacle[...] = ratio * _per_obstacle(P, data, np.asarray(data["obstacle"]), ic)
     for kind in ("size_max", "size_min"):
         if kind in P.kinds and kind in data:
             getattr(mult, kind)[...] = ratio * np.asarray(data[kind])[ic]
@@ -1827,15 +1823,22 @@ def _warm_directions(P: _Problem, previous: SolveResult) -> FloatArray | None:
         return None
     old = np.asarray(data["obstacle_directions"], dtype=np.float64)
     old_t = np.asarray(data["check_times"])
-    old_names = list(data.get("obstacle_names", ()))
-    if old.shape != (old_t.size, len(old_names), P.n):
+    if old.shape != (old_t.size, len(data.get("obstacle_names", ())), P.n):
         return None
-    ic = _nearest(old_t, P.check_t)
-    l0 = np.zeros((P.points, P.nb, P.n))
+    return _per_obstacle(P, data, old, _nearest(old_t, P.check_t))
+
+
+def _per_obstacle(P: _Problem, data: dict[str, Any], old: FloatArray, ic: np.ndarray) -> FloatArray:
+    """``old (old points, old obstacles, ...)`` at the check points ``ic`` of it, obstacles by name.
+
+    ``(points, n_obstacles, ...)``, zero for an obstacle the previous solve did not have.
+    """
+    old_names = list(data.get("obstacle_names", ()))
+    out = np.zeros((P.points, P.nb, *old.shape[2:]))
     for b, obstacle in enumerate(P.scenario.obstacles):
         if obstacle.name in old_names:
-            l0[:, b] = old[ic, old_names.index(obstacle.name)]
-    return l0
+            out[:, b] = old[ic, old_names.index(obstacle.name)]
+    return out
 
 
 # --------------------------------------------------------------------------- the solver
