@@ -43,8 +43,9 @@ def model_at(sc: Scenario) -> tuple[ilqr._Problem, ilqr._Derivatives, ilqr._Back
         value = np.asarray(base[kind], dtype=float)
         setattr(mult, kind, value[: P.C] if value.ndim and value.shape[0] > P.C else value)
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
-    der, bw, _ = ilqr._newton_model(P, z, w, values, mult)
-    assert bw is not None
+    der, solved, _ = ilqr._newton_model(P, z, w, values, mult)
+    bw = ilqr._backward(P, der, 0.0)
+    assert solved is not None and bw is not None
     return P, der, bw
 
 
@@ -94,6 +95,79 @@ def test_lq_responses_apply_the_inverse_of_the_dense_hessian(M: int) -> None:
         dw.reshape(P.N * P.nw, M + 1), expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max()
     )
     assert np.allclose(dz, np.einsum("kzw,wm->kzm", Gz, expected), atol=1e-9 * np.abs(dz).max())
+
+
+def test_the_model_in_the_states_has_the_minimisers_and_the_definiteness_of_the_backward_pass() -> None:
+    """With ``ℬ_d`` square and invertible (here ``B = I``), the model solved in the states alone by one
+    banded Cholesky solve (:func:`ilqr._band_solve`) answers its gradient and extra linear terms as
+    the backward pass and its forward sweep do, gives the inner loop the backward pass's step and
+    predicted change, and refuses the model exactly where the backward pass does."""
+    sc = scenario("paper_obstacle", steps=12)
+    P, der, bw = model_at(sc)
+    assert P.band is not None
+    rng = np.random.default_rng(5)
+    extra = (rng.normal(size=(P.N + 1, P.nz, 7)), rng.normal(size=(P.N, P.nw, 7)))
+    extended = ilqr._backward(P, der, 0.0, extra)
+    assert extended is not None
+    got = ilqr._band_solve(P, der, extra)
+    assert got is not None
+    for mine, theirs in zip(got, ilqr._lq_responses(P, extended), strict=True):
+        assert mine.shape == theirs.shape
+        assert np.allclose(mine, theirs, rtol=1e-9, atol=1e-11 * np.abs(theirs).max())
+    # The inner loop's full step from a point on the dynamics, and its predicted change.
+    w = rng.normal(size=(P.N, P.nw))
+    z = ilqr._simulate(P, w)
+    step = ilqr._model_step(P, der, 0.0, z, w)
+    assert step is not None
+    z_new, w_new = ilqr._rollout(P, z, w, bw)
+    assert np.allclose(step[0], z_new, rtol=1e-9, atol=1e-11 * np.abs(z_new).max())
+    assert np.allclose(step[1], w_new, rtol=1e-9, atol=1e-11 * np.abs(w_new).max())
+    assert step[2:] == pytest.approx((bw.dV1, bw.dV2), rel=1e-9)
+    # A stage whose control curvature is made negative enough: neither solves it; a milder
+    # change leaves both definite.
+    for shift, definite in ((0.5, True), (1e6, False)):
+        bent = dataclasses.replace(der, lww=der.lww.copy())
+        bent.lww[P.N // 2] -= shift * float(np.min(np.diag(der.lww[P.N // 2]))) * np.eye(P.nw)
+        assert (ilqr._backward(P, bent, 0.0) is not None) is definite
+        assert (ilqr._band_solve(P, bent) is not None) is definite
+        assert (ilqr._model_step(P, bent, 0.0, z, w) is not None) is definite
+
+
+def test_the_model_stays_with_the_backward_pass_where_b_is_not_square_or_nearly_singular() -> None:
+    """No band without a square, well-conditioned ``ℬ_d`` (the 3-D scenario with ``B`` of 3 × 2, a
+    nearly singular one): then the backward pass answers, as before."""
+    sc = scenario("constrained_3d")
+    assert sc.B.shape == (3, 2)
+    P = ilqr._problem(sc, ilqr.ConstrainedOptions())
+    assert P.Bz.shape == (12, 8) and P.band is None
+    assert ilqr._band(np.zeros((6, 6)), np.diag([1.0] * 5 + [1e-12]), 10) is None
+    assert ilqr._band(np.zeros((6, 6)), np.eye(6), 10) is not None
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_the_solver_takes_the_same_steps_with_the_band_as_with_the_backward_pass(
+    warm: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The paper case cold, and warm after the obstacle moved 0.02 into the path (inner iterations
+    and Newton steps, one of whose models is refused): the same iterations and the same optimum
+    with the model solved in the states as with the backward pass alone."""
+    sc = scenario("paper_obstacle")
+    first = ilqr.solve_constrained(sc) if warm else None
+    if warm:
+        ob = sc.obstacles[0]
+        into = ob.center + 0.02 * np.array([1.0, -1.0]) / np.sqrt(2.0)
+        sc = sc.replace(obstacles=(dataclasses.replace(ob, center=into),))
+    banded = ilqr.solve_constrained(sc, warm_start=first)
+    monkeypatch.setattr(ilqr, "_band", lambda *args: None)
+    plain = ilqr.solve_constrained(sc, warm_start=first)
+    assert banded.certificate.certified and plain.certificate.certified
+    assert banded.iterations == plain.iterations
+    assert [h["iterations"] for h in banded.details["history"]] == [
+        h["iterations"] for h in plain.details["history"]
+    ]
+    assert banded.details["objective"] == pytest.approx(plain.details["objective"], rel=1e-10)
+    assert np.allclose(banded.trajectory.u, plain.trajectory.u, atol=1e-8)
+    assert np.allclose(banded.details["gains"], plain.details["gains"], rtol=1e-6, atol=1e-6)
 
 
 def assert_dense_responses(
@@ -219,10 +293,10 @@ def correction_inputs(
     values = ilqr._values(P, z, w, None, mult.obstacle > 0)
     rows = ilqr._active_rows(P, z, w, values, mult)
     assert rows.c.size > 0
-    _, bw, _ = ilqr._newton_model(P, z, w, values, mult, ilqr._row_terms(P, rows))
-    assert bw is not None
+    _, solved, _ = ilqr._newton_model(P, z, w, values, mult, ilqr._row_terms(P, rows))
+    assert solved is not None
     M = rows.c.size
-    dz, dw = ilqr._lq_responses(P, bw)
+    dz, dw = solved
     Y = np.zeros((P.N + 1, P.nz + P.nw, M + 1))
     Y[:, : P.nz] = dz
     Y[: P.N, P.nz :] = dw
@@ -463,35 +537,35 @@ def test_the_newton_model_raises_its_penalties_only_until_its_backward_pass_is_d
     for each backward pass that is not positive definite, up to ``_NEWTON_PENALTY_MAX``; past that,
     the Gauss–Newton model at the outer loop's own penalties."""
     P, z, w, values, mult = newton_point(scenario("paper_obstacle"))
-    backward = ilqr._backward
-    seen: list[int] = []  # one entry per backward pass tried
+    responses = ilqr._responses
+    seen: list[int] = []  # one entry per model solved
 
     def refusing(count: int):  # type: ignore[no-untyped-def]
-        """The backward pass, reported not positive definite for its first ``count`` calls."""
+        """The model's solve, reported not positive definite for its first ``count`` calls."""
 
-        def run(P_, der, reg, extra=None, live=None):  # type: ignore[no-untyped-def]
+        def run(P_, der, extra=None, live=None):  # type: ignore[no-untyped-def]
             seen.append(len(seen))
-            return None if len(seen) <= count else backward(P_, der, reg, extra, live)
+            return None if len(seen) <= count else responses(P_, der, extra, live)
 
         return run
 
     for refused, expected in ((0, ilqr._NEWTON_PENALTY), (2, 1e4 * ilqr._NEWTON_PENALTY)):
         seen.clear()
-        monkeypatch.setattr(ilqr, "_backward", refusing(refused))
-        der, bw, penalty = ilqr._newton_model(P, z, w, values, mult)
-        assert bw is not None and len(seen) == refused + 1
+        monkeypatch.setattr(ilqr, "_responses", refusing(refused))
+        der, solved, penalty = ilqr._newton_model(P, z, w, values, mult)
+        assert solved is not None and len(seen) == refused + 1
         assert penalty == pytest.approx(expected, rel=1e-12)
         model = dataclasses.replace(mult, rho={k: expected * r for k, r in mult.rho.items()})
         assert np.array_equal(der.lzz, ilqr._derivatives(P, z, w, values, model, exact=True).lzz)
     # A later pass starts where the last one ended.
     seen.clear()
-    monkeypatch.setattr(ilqr, "_backward", refusing(0))
+    monkeypatch.setattr(ilqr, "_responses", refusing(0))
     assert ilqr._newton_model(P, z, w, values, mult, None, 1.0)[2] == 1.0
     # Never definite: the outer loop's Gauss–Newton model, after 0.01, 1, 100, 1e4, 1e6.
     seen.clear()
-    monkeypatch.setattr(ilqr, "_backward", refusing(5))
-    der, bw, penalty = ilqr._newton_model(P, z, w, values, mult)
-    assert bw is not None and len(seen) == 6 and penalty == ilqr._NEWTON_PENALTY
+    monkeypatch.setattr(ilqr, "_responses", refusing(5))
+    der, solved, penalty = ilqr._newton_model(P, z, w, values, mult)
+    assert solved is not None and len(seen) == 6 and penalty == ilqr._NEWTON_PENALTY
     assert np.array_equal(der.lzz, ilqr._derivatives(P, z, w, values, mult).lzz)
 
 
