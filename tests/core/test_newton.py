@@ -101,7 +101,8 @@ def test_the_model_in_the_states_has_the_minimisers_and_the_definiteness_of_the_
     """With ``ℬ_d`` square and invertible (here ``B = I``), the model solved in the states alone by one
     banded Cholesky solve (:func:`ilqr._band_solve`) answers its gradient and extra linear terms as
     the backward pass and its forward sweep do, gives the inner loop the backward pass's step and
-    predicted change, and refuses the model exactly where the backward pass does."""
+    predicted change, and from its factor the backward pass's gains and value function
+    (:func:`ilqr._band_gains`); it refuses the model exactly where the backward pass does."""
     sc = scenario("paper_obstacle", steps=12)
     P, der, bw = model_at(sc)
     assert P.band is not None
@@ -123,6 +124,13 @@ def test_the_model_in_the_states_has_the_minimisers_and_the_definiteness_of_the_
     assert np.allclose(step[0], z_new, rtol=1e-9, atol=1e-11 * np.abs(z_new).max())
     assert np.allclose(step[1], w_new, rtol=1e-9, atol=1e-11 * np.abs(w_new).max())
     assert step[2:] == pytest.approx((bw.dV1, bw.dV2), rel=1e-9)
+    gains = ilqr._band_gains(P, der)
+    assert gains is not None
+    for name in ("K", "d", "Vz", "Vzz"):
+        mine, theirs = getattr(gains, name), getattr(bw, name)
+        assert mine.shape == theirs.shape
+        assert np.allclose(mine, theirs, rtol=1e-9, atol=1e-10 * np.abs(theirs).max()), name
+    assert (gains.dV1, gains.dV2) == pytest.approx((bw.dV1, bw.dV2), rel=1e-9)
     # A stage whose control curvature is made negative enough: neither solves it; a milder
     # change leaves both definite.
     for shift, definite in ((0.5, True), (1e6, False)):
@@ -131,6 +139,7 @@ def test_the_model_in_the_states_has_the_minimisers_and_the_definiteness_of_the_
         assert (ilqr._backward(P, bent, 0.0) is not None) is definite
         assert (ilqr._band_solve(P, bent) is not None) is definite
         assert (ilqr._model_step(P, bent, 0.0, z, w) is not None) is definite
+        assert (ilqr._band_gains(P, bent) is not None) is definite
 
 
 def test_the_model_stays_with_the_backward_pass_where_b_is_not_square_or_nearly_singular() -> None:

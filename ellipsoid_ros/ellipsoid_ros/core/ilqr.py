@@ -92,8 +92,10 @@ BoolArray = NDArray[np.bool_]
 
 #: LAPACK Cholesky solve (``info > 0``: not positive definite), called once per step of the backward pass.
 _POSV = lapack.dposv
-#: LAPACK banded Cholesky solve, once per model in the states (:func:`_band_solve`).
+#: LAPACK banded Cholesky solve and factorisation, and banded triangular solve (:class:`_Band`).
 _PBSV = lapack.dpbsv
+_PBTRF = lapack.dpbtrf
+_TBTRS = lapack.dtbtrs
 
 __all__ = ["KINDS", "ConstrainedOptions", "FeedbackPolicy", "solve_constrained"]
 
@@ -1221,7 +1223,9 @@ class _Band:
     Cholesky solve (LAPACK ``pbsv``) takes the place of the pass's ``N`` steps of small calls:
     on 100 steps of 6 × 6, 0.22 ms against 1.04 ms (the pass and its closed loop) for the
     gradient alone, 0.65 against 1.83 ms with 22 more columns, the same (4.0 ms) with 141
-    (:func:`_band_solve`).
+    (:func:`_band_solve`); the gains and value function of the final model, from the factor of
+    the states taken last to first, 0.35–0.6 against 0.9–1.5 ms (:func:`_band_gains`). With
+    12 × 12 blocks (3-D) the two are about even.
     """
 
     Bi: FloatArray  # (nw, nz) ℬ⁻¹
@@ -1253,6 +1257,29 @@ def _band(Az: FloatArray, Bz: FloatArray, N: int) -> _Band | None:
     return _Band(Bi=Bi, T=T, kd=kd, source=source, target=target)
 
 
+def _band_terms(
+    P: _Problem, der: _Derivatives, extra: tuple[FloatArray, FloatArray] | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """The stage terms of ``der`` (and ``extra``) in ``(δz_k, δz_{k+1})``: Hessians ``(N, 2 nz, 2 nz)``,
+    gradients ``(N, 2 nz, 1 + c)``, by ``Tᵀ H T`` and ``Tᵀ g`` (:class:`_Band`)."""
+    band = P.band
+    assert band is not None
+    N, nz = P.N, P.nz
+    c = 0 if extra is None else extra[0].shape[2]
+    H = np.empty((N, 2 * nz, 2 * nz))
+    H[:, :nz, :nz] = der.lzz[:N]
+    H[:, :nz, nz:] = np.swapaxes(der.lwz, 1, 2)
+    H[:, nz:, :nz] = der.lwz
+    H[:, nz:, nz:] = der.lww
+    g = np.empty((N, 2 * nz, 1 + c))
+    g[:, :nz, 0] = der.lz[:N]
+    g[:, nz:, 0] = der.lw
+    if extra is not None:
+        g[:, :nz, 1:] = extra[0][:N]
+        g[:, nz:, 1:] = extra[1]
+    return np.matmul(band.T.T, np.matmul(H, band.T)), np.matmul(band.T.T, g)
+
+
 def _band_solve(
     P: _Problem, der: _Derivatives, extra: tuple[FloatArray, FloatArray] | None = None
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -1265,20 +1292,7 @@ def _band_solve(
     assert band is not None
     N, nz = P.N, P.nz
     c = 0 if extra is None else extra[0].shape[2]
-    # The stage Hessians in (z_k, w_k), then in (z_k, z_{k+1}): Tᵀ H T.
-    H = np.empty((N, 2 * nz, 2 * nz))
-    H[:, :nz, :nz] = der.lzz[:N]
-    H[:, :nz, nz:] = np.swapaxes(der.lwz, 1, 2)
-    H[:, nz:, :nz] = der.lwz
-    H[:, nz:, nz:] = der.lww
-    Hs = np.matmul(band.T.T, np.matmul(H, band.T))
-    g = np.empty((N, 2 * nz, 1 + c))
-    g[:, :nz, 0] = der.lz[:N]
-    g[:, nz:, 0] = der.lw
-    if extra is not None:
-        g[:, :nz, 1:] = extra[0][:N]
-        g[:, nz:, 1:] = extra[1]
-    gs = np.matmul(band.T.T, g)
+    Hs, gs = _band_terms(P, der, extra)
     # δz_j (j = 1..N) is the second state of stage j − 1 and the first of stage j.
     R = np.zeros((N, nz, 2 * nz))
     R[:, :, :nz] = Hs[:, nz:, nz:]
@@ -1299,6 +1313,63 @@ def _band_solve(
     np.negative(x.reshape(N, nz, 1 + c), out=dz[1:])
     dw = np.matmul(band.Bi, dz[1:] - np.matmul(P.Az, dz[:-1]))
     return dz, dw
+
+
+def _band_gains(P: _Problem, der: _Derivatives) -> _Backward | None:
+    """What :func:`_backward` gives for the unregularised model ``der`` (gains, value function), by
+    :class:`_Band`: the banded Cholesky factor of the states taken last to first. None if not PD.
+
+    Eliminating ``δz_N, …, δz_1`` in turn leaves on ``δz_j`` the Schur complement ``Σ_j = U_jᵀ U_j``
+    (``U_j`` the factor's diagonal block there), which is ``M_{j−1} = c_{j−1} + V_zz,j`` of the
+    cost-to-go recursion (stage ``k``'s blocks ``[[a_k, b_k], [b_kᵀ, c_k]]`` and gradient
+    ``[p_k; r_k]`` in ``(δz_k, δz_{k+1})``); the factor's block beside it is ``W_k = U_{k+1}⁻ᵀ b_kᵀ``,
+    and the forward solve ``Uᵀ y = ĝ`` gives ``y_{k+1} = U_{k+1}⁻ᵀ (r_k + V_z,k+1)``. Hence
+    ``V_zz,k = a_k − W_kᵀ W_k``, ``V_z,k = p_k − W_kᵀ y_{k+1}`` and, as ``δz_{k+1} =
+    −U_{k+1}⁻¹ (W_k δz_k + y_{k+1})`` at the minimum, ``K_k = −ℬ⁻¹ (U_{k+1}⁻¹ W_k + 𝒜)`` and
+    ``d_k = −ℬ⁻¹ U_{k+1}⁻¹ y_{k+1}``. ``dV1 = −yᵀy`` and ``dV2 = −dV1 / 2`` (the model's change).
+    """
+    band = P.band
+    assert band is not None
+    N, nz = P.N, P.nz
+    Hs, gs = _band_terms(P, der)
+    a, b, c = Hs[:, :nz, :nz], Hs[:, :nz, nz:], Hs[:, nz:, nz:]
+    # Block row i holds δz_{N−i}: [D_{N−i} | b_{N−i−1}ᵀ] (its coupling with δz_{N−i−1}, next in order).
+    R = np.zeros((N, nz, 2 * nz))
+    R[:, :, :nz] = c[::-1]
+    R[1:, :, :nz] += a[:0:-1]
+    R[0, :, :nz] += der.lzz[N]
+    R[:-1, :, nz:] = np.swapaxes(b[:0:-1], 1, 2)
+    rhs = gs[::-1, nz:, 0].copy()
+    rhs[1:] += gs[:0:-1, :nz, 0]
+    rhs[0] += der.lz[N]
+    ab = np.zeros((band.kd + 1, N * nz))
+    ab.ravel()[band.target] = R.ravel()[band.source]
+    factor, info = _PBTRF(ab, overwrite_ab=1)
+    if info != 0:
+        return None
+    y, info = _TBTRS(factor, rhs.reshape(N * nz, 1), uplo="U", trans="T")
+    if info != 0:
+        return None
+    F = np.zeros((N, nz, 2 * nz))
+    F.ravel()[band.source] = factor.ravel()[band.target]
+    U = F[::-1, :, :nz]  # U[j] is the diagonal block of δz_{j+1}
+    W = np.empty((N, nz, nz))  # W[k] = U_{k+1}⁻ᵀ b_kᵀ
+    W[1:] = F[-2::-1, :, nz:]
+    W[0] = np.linalg.solve(U[0].T, b[0].T)
+    yk = y.reshape(N, nz)[::-1]  # yk[k] is y_{k+1}
+    Vzz = np.empty((N + 1, nz, nz))
+    Vz = np.empty((N + 1, nz))
+    Vzz[:N] = a - np.matmul(np.swapaxes(W, 1, 2), W)
+    Vzz[N] = der.lzz[N]
+    Vz[:N] = gs[:, :nz, 0] - np.matmul(np.swapaxes(W, 1, 2), yk[:, :, None])[:, :, 0]
+    Vz[N] = der.lz[N]
+    Vzz += np.swapaxes(Vzz, 1, 2).copy()
+    Vzz *= 0.5
+    Uinv = np.linalg.inv(U)
+    K = -np.matmul(band.Bi, np.matmul(Uinv, W) + P.Az)
+    d = -np.matmul(band.Bi, np.matmul(Uinv, yk[:, :, None]))[:, :, 0]
+    dV1 = -float(np.vdot(y, y))
+    return _Backward(K=K, d=d, Vz=Vz, Vzz=Vzz, dV1=dV1, dV2=-0.5 * dV1)
 
 
 def _model_step(
@@ -2510,7 +2581,9 @@ def _solve(
         mult, rho={kind: max(rho, opts.penalty_max) for kind, rho in mult.rho.items()}
     )
     der = _derivatives(P, z, w, values, stiff)
-    final_bw = _backward(P, der, 0.0) or _backward(P, der, max(reg, 1e-8))
+    final_bw = (_band_gains(P, der) if P.band is not None else _backward(P, der, 0.0)) or _backward(
+        P, der, max(reg, 1e-8)
+    )
     if final_bw is None and last_model is not None:
         final_bw = _backward(P, *last_model)  # the gains of the last inner model
     if final_bw is None:  # no model at all: open-loop gains, and the result says it did not converge
