@@ -157,8 +157,8 @@ def test_the_model_stays_with_the_backward_pass_where_b_is_not_square_or_nearly_
 def test_the_solver_takes_the_same_steps_with_the_band_as_with_the_backward_pass(
     warm: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The paper case cold, and warm after the obstacle moved 0.02 into the path (inner iterations
-    and Newton steps, one of whose models is refused): the same iterations and the same optimum
+    """The paper case cold, and warm after the obstacle moved 0.02 into the path (inner iterations,
+    Newton steps and the final gains): the same iterations, the same optimum and the same gains
     with the model solved in the states as with the backward pass alone."""
     sc = scenario("paper_obstacle")
     first = ilqr.solve_constrained(sc) if warm else None
