@@ -59,6 +59,7 @@ of the value function with the active set held.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import time
@@ -1231,7 +1232,7 @@ class _Band:
     Bi: FloatArray  # (nw, nz) ℬ⁻¹
     T: FloatArray  # (2 nz, 2 nz): (δz_k, δz_{k+1}) → (δz_k, δw_k)
     kd: int  # half-width of the band, 2 nz − 1
-    source: np.ndarray  # entries of the block rows [D_j O_j] (N, nz, 2 nz) that are in the band
+    source: np.ndarray  # entries of the block rows (N, nz, 2 nz) that are in the band (_band_index)
     target: np.ndarray  # their places in LAPACK's upper band storage (kd + 1, N nz), flattened
 
 
@@ -1246,15 +1247,26 @@ def _band(Az: FloatArray, Bz: FloatArray, N: int) -> _Band | None:
     T[:nz, :nz] = np.eye(nz)
     T[nz:, :nz] = -Bi @ Az
     T[nz:, nz:] = Bi
+    source, target = _band_index(N, nz)
+    return _Band(Bi=Bi, T=T, kd=2 * nz - 1, source=source, target=target)
+
+
+@functools.lru_cache(maxsize=64)
+def _band_index(N: int, nz: int) -> tuple[np.ndarray, np.ndarray]:
+    """:attr:`_Band.source` and :attr:`_Band.target` for ``N`` block rows of ``nz`` (replans reuse them).
+
+    Block row ``j`` holds its diagonal block and its coupling with block row ``j + 1``; the band
+    storage keeps the upper triangle, entry ``(i, col)`` at ``[kd + i − col, col]``.
+    """
     kd = 2 * nz - 1
-    # Block row j holds D_j (the δz_j block) and O_j (δz_j against δz_{j+1}); the band storage
-    # keeps the upper triangle, entry (i, col) at [kd + i − col, col].
     j, a, b = np.meshgrid(np.arange(N), np.arange(nz), np.arange(2 * nz), indexing="ij")
     row, col = j * nz + a, j * nz + b
     keep = ((b >= a) & (col < N * nz)).ravel()
     source = np.flatnonzero(keep)
     target = ((kd + row - col) * (N * nz) + col).ravel()[source]
-    return _Band(Bi=Bi, T=T, kd=kd, source=source, target=target)
+    source.flags.writeable = False
+    target.flags.writeable = False
+    return source, target
 
 
 def _band_terms(
@@ -1280,6 +1292,38 @@ def _band_terms(
     return np.matmul(band.T.T, np.matmul(H, band.T)), np.matmul(band.T.T, g)
 
 
+def _band_system(
+    P: _Problem, der: _Derivatives, extra: tuple[FloatArray, FloatArray] | None = None
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The model ``der`` (and ``extra``) in the states, taken last to first, for LAPACK's band routines.
+
+    Returns the Hessian in upper band storage ``(kd + 1, N nz)``, the right-hand sides ``(N nz,
+    1 + c)`` (the gradients, not negated) and the stage terms of :func:`_band_terms`. Block row
+    ``i`` is ``δz_{N−i}``: ``[D_{N−i} | b_{N−i−1}ᵀ]`` (its coupling with ``δz_{N−i−1}``, next in
+    the order), ``D_j = c_{j−1} + a_j`` (``+ l_zz,N`` for ``j = N``) with stage ``k``'s blocks
+    ``[[a_k, b_k], [b_kᵀ, c_k]]``; ``δz_j`` is the second state of stage ``j − 1`` and the first
+    of stage ``j``.
+    """
+    band = P.band
+    assert band is not None
+    N, nz = P.N, P.nz
+    c = 0 if extra is None else extra[0].shape[2]
+    Hs, gs = _band_terms(P, der, extra)
+    R = np.zeros((N, nz, 2 * nz))
+    R[:, :, :nz] = Hs[::-1, nz:, nz:]
+    R[1:, :, :nz] += Hs[:0:-1, :nz, :nz]
+    R[0, :, :nz] += der.lzz[N]
+    R[:-1, :, nz:] = np.swapaxes(Hs[:0:-1, :nz, nz:], 1, 2)
+    rhs = gs[::-1, nz:].copy()
+    rhs[1:] += gs[:0:-1, :nz]
+    rhs[0, :, 0] += der.lz[N]
+    if extra is not None:
+        rhs[0, :, 1:] += extra[0][N]
+    ab = np.zeros((band.kd + 1, N * nz))
+    ab.ravel()[band.target] = R.ravel()[band.source]
+    return ab, rhs.reshape(N * nz, 1 + c), Hs, gs
+
+
 def _band_solve(
     P: _Problem, der: _Derivatives, extra: tuple[FloatArray, FloatArray] | None = None
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -1292,25 +1336,12 @@ def _band_solve(
     assert band is not None
     N, nz = P.N, P.nz
     c = 0 if extra is None else extra[0].shape[2]
-    Hs, gs = _band_terms(P, der, extra)
-    # δz_j (j = 1..N) is the second state of stage j − 1 and the first of stage j.
-    R = np.zeros((N, nz, 2 * nz))
-    R[:, :, :nz] = Hs[:, nz:, nz:]
-    R[:-1, :, :nz] += Hs[1:, :nz, :nz]
-    R[-1, :, :nz] += der.lzz[N]
-    R[:-1, :, nz:] = Hs[1:, :nz, nz:]
-    rhs = gs[:, nz:].copy()
-    rhs[:-1] += gs[1:, :nz]
-    rhs[-1, :, 0] += der.lz[N]
-    if extra is not None:
-        rhs[-1, :, 1:] += extra[0][N]
-    ab = np.zeros((band.kd + 1, N * nz))
-    ab.ravel()[band.target] = R.ravel()[band.source]
-    _, x, info = _PBSV(ab, rhs.reshape(N * nz, 1 + c), overwrite_ab=1, overwrite_b=1)
+    ab, rhs, _, _ = _band_system(P, der, extra)
+    _, x, info = _PBSV(ab, rhs, overwrite_ab=1, overwrite_b=1)
     if info != 0:
         return None  # not positive definite (or not finite)
     dz = np.zeros((N + 1, nz, 1 + c))
-    np.negative(x.reshape(N, nz, 1 + c), out=dz[1:])
+    np.negative(x.reshape(N, nz, 1 + c)[::-1], out=dz[1:])  # block row i is δz_{N−i}
     dw = np.matmul(band.Bi, dz[1:] - np.matmul(P.Az, dz[:-1]))
     return dz, dw
 
@@ -1331,23 +1362,12 @@ def _band_gains(P: _Problem, der: _Derivatives) -> _Backward | None:
     band = P.band
     assert band is not None
     N, nz = P.N, P.nz
-    Hs, gs = _band_terms(P, der)
-    a, b, c = Hs[:, :nz, :nz], Hs[:, :nz, nz:], Hs[:, nz:, nz:]
-    # Block row i holds δz_{N−i}: [D_{N−i} | b_{N−i−1}ᵀ] (its coupling with δz_{N−i−1}, next in order).
-    R = np.zeros((N, nz, 2 * nz))
-    R[:, :, :nz] = c[::-1]
-    R[1:, :, :nz] += a[:0:-1]
-    R[0, :, :nz] += der.lzz[N]
-    R[:-1, :, nz:] = np.swapaxes(b[:0:-1], 1, 2)
-    rhs = gs[::-1, nz:, 0].copy()
-    rhs[1:] += gs[:0:-1, :nz, 0]
-    rhs[0] += der.lz[N]
-    ab = np.zeros((band.kd + 1, N * nz))
-    ab.ravel()[band.target] = R.ravel()[band.source]
+    ab, rhs, Hs, gs = _band_system(P, der)
+    a, b = Hs[:, :nz, :nz], Hs[:, :nz, nz:]
     factor, info = _PBTRF(ab, overwrite_ab=1)
     if info != 0:
         return None
-    y, info = _TBTRS(factor, rhs.reshape(N * nz, 1), uplo="U", trans="T")
+    y, info = _TBTRS(factor, rhs, uplo="U", trans="T")
     if info != 0:
         return None
     F = np.zeros((N, nz, 2 * nz))
