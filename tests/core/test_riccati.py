@@ -616,7 +616,8 @@ def test_moving_obstacle_enters_through_its_position_on_the_grid() -> None:
 
 
 @pytest.mark.parametrize(
-    ("n", "m", "seed", "steps"), [(2, 2, 0, 100), (3, 2, 1, 257), (4, 3, 2, 64), (2, 1, 3, 1000)]
+    ("n", "m", "seed", "steps"),
+    [(2, 2, 0, 100), (3, 2, 1, 257), (4, 3, 2, 64), (2, 1, 3, 1000), (5, 4, 4, 50), (3, 3, 5, 100)],
 )
 def test_log_depth_scan_agrees_with_the_plain_loop_to_rounding(n: int, m: int, seed: int, steps: int) -> None:
     s = make_scenario(n=n, m=m, steps=steps, seed=seed, weights=Weights(1.0, 0.8, 0.0, 0.3, 1000.0, 500.0))
@@ -649,3 +650,23 @@ def test_scan_steps_aside_when_it_cannot_vouch_for_its_numbers(monkeypatch: pyte
     assert r.details["zoh_scheme"] == "sequential"
     np.testing.assert_array_equal(r.trajectory.U, reference.trajectory.U)
     assert r.cost == reference.cost
+
+
+def test_scan_steps_its_closed_loop_when_the_summed_one_misses_the_dynamics(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from ellipsoid_ros.core import riccati
+
+    s = make_scenario(n=3, m=2, steps=60, seed=6)
+    summed = solve_paper(s, certify_result=False)
+    # A dynamics check that nothing passes: the scan keeps its value function and gains, and the
+    # closed loop is stepped with them instead of summed.
+    monkeypatch.setattr(riccati, "ROLLOUT_RTOL", -1.0)
+    scan = riccati._sweep_zoh_scan(riccati._data(s))
+    assert scan is not None and scan.trajectory is None
+    stepped = solve_paper(s, certify_result=False)
+    assert stepped.details["zoh_scheme"] == "scan"
+    for name in ("q", "X", "u", "U"):
+        a, b = getattr(stepped.trajectory, name), getattr(summed.trajectory, name)
+        assert np.max(np.abs(a - b)) <= 1e-11 * max(1.0, np.max(np.abs(b))), name
+    assert stepped.cost == pytest.approx(summed.cost, rel=1e-12)

@@ -537,8 +537,10 @@ def unchecked_certificate(scenario: Scenario, trajectory: Trajectory, reason: st
     ``reason`` says why (3)–(6) were not checked; it goes into ``failures``.
     """
     target = scenario.require_target()
-    e_q = float(np.linalg.norm(trajectory.q[-1] - target.center))
-    e_Q = float(np.linalg.norm(trajectory.configuration_at(trajectory.steps) - target.configuration))
+    d_q = trajectory.q[-1] - target.center
+    d_Q = trajectory.configuration_at(trajectory.steps) - target.configuration
+    e_q = math.sqrt(float(np.vdot(d_q, d_q)))
+    e_Q = math.sqrt(float(np.vdot(d_Q, d_Q)))
     return Certificate(
         certified=False,
         reached_target=bool(e_q <= target.tolerance_center and e_Q <= target.tolerance_configuration),

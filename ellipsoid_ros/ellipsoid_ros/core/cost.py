@@ -83,19 +83,19 @@ def sampled_cost_terms(scenario: Scenario, trajectory: Trajectory) -> CostTerms:
     if u.shape[1:] != (m,):
         raise ScenarioError(f"{scenario.name}: trajectory.u: expected shape ({N}, {m}), got {u.shape}")
     w = scenario.weights
-    dt = np.diff(t)
-    control_center = w.alpha * float(dt @ np.einsum("ki,ki->k", u, u))
-    control_shape = w.beta * float(dt @ np.einsum("kij,kij->k", U, U))
+    dt = t[1:] - t[:-1]
+    control_center = w.alpha * float(np.einsum("k,ki,ki->", dt, u, u))
+    control_shape = w.beta * float(np.einsum("k,kij,kij->", dt, U, U))
     obstacle = 0.0
     for ob in scenario.obstacles:
         if ob.gamma == 0.0:
             continue
         d = q[:-1] - ob.center_at(t[:-1], scenario.t0)
-        obstacle -= ob.gamma * float(dt @ np.einsum("ki,ki->k", d, d))
+        obstacle -= ob.gamma * float(np.einsum("k,ki,ki->", dt, d, d))
     shape = 0.0
     if w.gamma_shape != 0.0:
-        D = X[:-1] - scenario.X_ref[None, :, :]
-        shape = w.gamma_shape * float(dt @ np.einsum("kij,kij->k", D, D))
+        D = X[:-1] - scenario.X_ref
+        shape = w.gamma_shape * float(np.einsum("k,kij,kij->", dt, D, D))
     eq = q[-1] - target.center
     eX = X[-1] - target.shape
     return CostTerms(
@@ -103,8 +103,8 @@ def sampled_cost_terms(scenario: Scenario, trajectory: Trajectory) -> CostTerms:
         control_shape=control_shape,
         obstacle=obstacle,
         shape=shape,
-        terminal_center=w.lambda_center * float(eq @ eq),
-        terminal_shape=w.lambda_shape * float(np.sum(eX * eX)),
+        terminal_center=w.lambda_center * float(np.dot(eq, eq)),
+        terminal_shape=w.lambda_shape * float(np.vdot(eX, eX)),
     )
 
 

@@ -491,6 +491,14 @@ _ADJ3 = tuple(
 )
 
 
+@functools.cache
+def _eye(n: int) -> FloatArray:
+    """``np.eye(n)``, read-only and made once."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
+
+
 def _inv_small(M: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Inverses and determinants of a stack of ``r × r`` matrices; adjugate closed forms for ``r ≤ 3``.
 
@@ -534,6 +542,55 @@ def _positive_definite(H: FloatArray, det: FloatArray, floor: FloatArray) -> boo
     return bool(ok.all())
 
 
+# The scan's per-step matrices are stored batch-last, ``(2, r, c, K)``: entry ``(i, j)`` of step
+# ``k`` at ``[:, i, j, k]``, so that a product of ``K`` small matrices is one ``einsum`` whose inner
+# loop runs along contiguous rows of ``K``, and an inverse a few elementwise operations on them
+# (numpy's batched ``matmul`` makes one BLAS call per matrix: for the 2 × 2 by 2 × 4 products of
+# the paper case, 101 of them per part, it takes about three times as long).
+
+
+def _bmm(a: FloatArray, b: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``a (2, i, j, K) @ b (2, j, l, K) → (2, i, l, K)``, matrix by matrix along the last axis."""
+    return np.asarray(np.einsum("pijk,pjlk->pilk", a, b, out=out), dtype=np.float64)
+
+
+def _inv_small_last(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`_inv_small` for matrices stored batch-last, ``M (2, r, r, K)``; determinants ``(2, K)``."""
+    r, K = M.shape[1], M.shape[-1]
+    if r > 3:
+        inv, det = _inv_small(np.moveaxis(M, -1, 1))
+        return np.moveaxis(inv, 1, -1), det
+    if r == 1:
+        return np.asarray(1.0 / M, dtype=np.float64), np.asarray(M[:, 0, 0], dtype=np.float64)
+    flat = M.reshape(2, r * r, K)
+    if r == 2:
+        det = flat[:, 0] * flat[:, 3] - flat[:, 1] * flat[:, 2]
+        adj = flat[:, _ADJ2[0]] * _ADJ2[1][:, None]
+    else:
+        a, b, c, d = _ADJ3
+        adj = flat[:, a] * flat[:, b] - flat[:, c] * flat[:, d]
+        det = np.sum(flat[:, :3] * adj[:, ::3], axis=1)
+    adj /= det[:, None]
+    return adj.reshape(M.shape), det
+
+
+def _positive_definite_last(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
+    """:func:`_positive_definite` for matrices stored batch-last, ``H (2, r, r, K)``, ``det (2, K)``."""
+    r = H.shape[1]
+    if r > 3:
+        return _positive_definite(np.moveaxis(H, -1, 1), det, floor)
+    floor = floor[:, None]
+    m1 = H[:, 0, 0]
+    ok = m1 > floor  # NaN fails every comparison
+    if r == 2:
+        ok &= det > floor * m1
+    elif r == 3:
+        m2 = m1 * H[:, 1, 1] - H[:, 0, 1] * H[:, 1, 0]
+        ok &= m2 > floor * m1
+        ok &= det > floor * m2
+    return bool(ok.all())
+
+
 @dataclass(frozen=True)
 class _Plant:
     """What the log-depth scan needs from ``(A, B, h)`` alone (memoised like the discretisation).
@@ -551,15 +608,12 @@ class _Plant:
     left: FloatArray
     #: ``(2, D, D)``: ``A_aug``.
     A_aug: FloatArray
-    #: ``(2, 2nD, 2nD + mD + m²)``: ``[vec(P̂_k) | vec(P̂_{k+1})] ↦ [vec(P_k) | vec(P_k − A_dᵀP_{k+1}A_aug) |
-    #: vec(B_dᵀP_{k+1}A_aug) | vec(B_dᵀP_{k+1}B̃)]`` on the rows ``x`` of ``P_aug`` (``B̃ = [B_d; 0]``):
+    #: ``(2, 2nD + mD + m², 2nD)``: ``[vec(P̂_k); vec(P̂_{k+1})] ↦ [vec(P_k); vec(P_k − A_dᵀP_{k+1}A_aug);
+    #: vec(B_dᵀP_{k+1}A_aug); vec(B_dᵀP_{k+1}B̃)]`` on the rows ``x`` of ``P_aug`` (``B̃ = [B_d; 0]``):
     #: ``P̂`` as computed, ``P`` with its block ``xx`` symmetrised.
     sandwich: FloatArray
-    #: ``(n², n²)``, ``(mn, n²)``, ``(mn, n²)``: ``vec(X) ↦ vec(A_d X)``, ``vec(U) ↦ vec(B_d U)``,
-    #: ``vec(U) ↦ vec(−B_d U)``.
-    dyn_A: FloatArray
-    dyn_B: FloatArray
-    neg_dyn_B: FloatArray
+    #: ``−B_d``.
+    neg_B_d: FloatArray
 
 
 @functools.cache
@@ -616,18 +670,15 @@ def _plant_cached(A: FloatArray, B: FloatArray, h: float) -> _Plant:
         sandwich[part, nD:, nD:] = sym @ np.concatenate(
             [-_kron(A_d, Aa), _kron(B_d, Aa), _kron(B_d, B_aug)], axis=1
         )
-    I = np.eye(n)
     plant = _Plant(
         A_d=A_d,
         B_d=B_d,
         left=left,
         A_aug=A_aug,
-        sandwich=sandwich,
-        dyn_A=_kron(A_d.T, I),
-        dyn_B=_kron(B_d.T, I),
-        neg_dyn_B=_kron(-B_d.T, I),
+        sandwich=np.ascontiguousarray(np.swapaxes(sandwich, 1, 2)),
+        neg_B_d=-B_d,
     )
-    for array in (plant.left, plant.A_aug, plant.sandwich, plant.dyn_A, plant.dyn_B, plant.neg_dyn_B):
+    for array in (plant.left, plant.A_aug, plant.sandwich, plant.neg_B_d):
         array.setflags(write=False)
     with _PLANTS_LOCK:
         if len(_PLANTS) >= 16:
@@ -669,7 +720,7 @@ def _augmented_weights(data: _Data) -> tuple[FloatArray, FloatArray]:
     hQ = np.empty((2, D, D))
     hQ[0] = centre
     J = np.empty((n, D))  # ‖J (x, e_c)‖² = ‖x − X e_c‖²
-    J[:, :n] = np.eye(n)
+    J[:, :n] = _eye(n)
     J[:, n:] = -s.X_ref
     np.matmul(J.T, J * (h * w.gamma_shape), out=hQ[1])
     lq = w.lambda_center
@@ -693,18 +744,6 @@ class _Scan:
     integrator: str = "zoh"
     scheme: str = "scan"
     stiffness: float = math.nan
-
-
-def _value_at_start(P0: list[list[list[float]]], q0: list[float], X0: list[list[float]], n: int) -> float:
-    """``q0ᵀPq0 + 2pᵀq0 + tr(X0ᵀSX0) + 2tr(RᵀX0)`` from the rows ``x`` of ``P_aug,0`` (plain floats)."""
-    Pc, Px = P0
-    value = 0.0
-    for i in range(n):
-        row_c, row_x = Pc[i], Px[i]
-        value += q0[i] * (sum(row_c[j] * q0[j] for j in range(n)) + 2.0 * row_c[n])
-        for c in range(n):
-            value += X0[i][c] * (sum(row_x[j] * X0[j][c] for j in range(n)) + 2.0 * row_x[n + c])
-    return value
 
 
 def _sweep_zoh_scan(data: _Data) -> _Scan | None:
@@ -739,49 +778,44 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         MT[:, D : D + n, :n] /= hw[:, None, None]
         np.matmul(MT[:, :, :D], hQ, out=MT[:, :, D:])
         MT[:, D:, D:] += pl.A_aug
-        # Row block k of XY: the rows x of [Xᵀ | Yᵀ] at grid point k; doubling from k = N down.
-        XY = np.zeros((2, (N + 1) * n, 2 * D))
-        XY[:, N * n :, :n] = np.eye(n)
-        XY[:, N * n :, D:] = Lam
-        L, power = 1, MT
+        # V[:, i, :, k]: the row x_i of [Xᵀ | Yᵀ] at grid point k, as a column (batch-last, see
+        # _bmm); 𝐌 applied to every column at once, doubling from k = N down.
+        V = np.zeros((2, n, 2 * D, N + 1))
+        V[:, :, :n, N] = _eye(n)
+        V[:, :, D:, N] = Lam
+        L, power = 1, np.swapaxes(MT, -1, -2)
         while L <= N:
             lo = max(0, N - 2 * L + 1)
-            np.matmul(XY[:, (lo + L) * n :], power, out=XY[:, lo * n : (N - L + 1) * n])
+            np.matmul(power[:, None], V[..., lo + L :], out=V[..., lo : N - L + 1])
             L *= 2
             if L <= N:
                 power = power @ power
-        V = XY.reshape(2, N + 1, n, 2 * D)
-        Xi_T, _ = _inv_small(V[:, :, :, :n])  # X_xx⁻ᵀ
-        # Row k of Pw: [P̂_k | P̂_{k+1} | 1] (rows x of P_aug; P̂_{N+1} = 0), for one GEMM per part;
-        # the last row of the matrix adds −hQ to the residual block and h w I to the Hessian block.
-        Pw = np.empty((2, N + 2, 2 * nD + 1))
-        np.matmul(Xi_T, V[:, :, :, D:], out=Pw[:, : N + 1, :nD].reshape(2, N + 1, n, D))
-        Pw[:, : N + 1, nD : 2 * nD] = Pw[:, 1:, :nD]
-        Pw[:, N, nD : 2 * nD] = 0.0
-        Pw[:, :, 2 * nD] = 1.0
-        sandwich = np.empty((2, 2 * nD + 1, pl.sandwich.shape[-1]))
-        sandwich[:, : 2 * nD] = pl.sandwich
-        bias = sandwich[:, 2 * nD]
-        bias[:, :nD] = 0.0
-        np.negative(hQ[:, :n].reshape(2, nD), out=bias[:, nD : 2 * nD])
-        bias[:, 2 * nD : 2 * nD + m * D] = 0.0
-        bias[:, 2 * nD + m * D :] = hw[:, None] * np.eye(m).reshape(m * m)
-        out = np.matmul(Pw[:, : N + 1], sandwich)
-        Ps = out[..., :nD].reshape(2, N + 1, n, D)  # [P_k | L_k]
-        BPA = out[:, :N, 2 * nD : 2 * nD + m * D].reshape(2, N, m, D)  # B_dᵀ P_{k+1} A_aug
-        H = out[:, :N, 2 * nD + m * D :].reshape(2, N, m, m)  # h w I + B_dᵀ P_{k+1} B_d
-        H_inv, det = _inv_small(H)
-        if not _positive_definite(H, det, _PD_RTOL * hw):
+        Xi_T, _ = _inv_small_last(V[:, :, :n])  # X_xx⁻ᵀ
+        # Column k of Pw: [P̂_k; P̂_{k+1}] (rows x of P_aug; P̂_{N+1} = 0), for one GEMM per part.
+        Pw = np.empty((2, 2 * nD, N + 1))
+        _bmm(Xi_T, V[:, :, D:], out=Pw[:, :nD].reshape(2, n, D, N + 1))
+        Pw[:, nD:, :N] = Pw[:, :nD, 1:]
+        Pw[:, nD:, N] = 0.0
+        out = np.matmul(pl.sandwich, Pw)
+        out[:, 2 * nD + m * D :: m + 1, :N] += hw[:, None, None]  # the diagonal of H
+        Ps = out[:, :nD].reshape(2, n, D, N + 1)  # [P | L]_k
+        BPA = out[:, 2 * nD : 2 * nD + m * D, :N].reshape(2, m, D, N)  # B_dᵀ P_{k+1} A_aug
+        H = out[:, 2 * nD + m * D :, :N].reshape(2, m, m, N)  # h w I + B_dᵀ P_{k+1} B_d
+        H_inv, det = _inv_small_last(H)
+        if not _positive_definite_last(H, det, _PD_RTOL * hw):
             return None
-        K = np.matmul(H_inv, BPA)  # (2, N, m, D): u = −K (x, a)
-        C = np.matmul(np.swapaxes(BPA, -1, -2), K)  # (B̃ᵀP'A)ᵀ K
+        K = _bmm(H_inv, BPA)  # (2, m, D, N): u = −K (x, a)
+        C = _bmm(np.swapaxes(BPA, 1, 2), K)  # (B̃ᵀP'A)ᵀ K
         # [P | L]_k = (hQ + A_augᵀ P_aug,k+1 A_aug)_x − C_x, row by row relative to the row's terms.
-        residual = np.abs(out[:, :N, nD : 2 * nD].reshape(2, N, n, D) + C[:, :, :n])
-        scale = np.abs(C[:, :, :n])
-        scale += np.abs(Ps[:, :N])
-        row_scale = scale.reshape(2 * N * n, D) @ np.full(D, ZOH_SCAN_RTOL)
+        residual = out[:, nD : 2 * nD, :N].reshape(2, n, D, N) - hQ[:, :n, :, None]
+        residual += C[:, :n]
+        np.abs(residual, out=residual)
+        scale = np.abs(C[:, :n])
+        scale += np.abs(Ps[..., :N])
+        row_scale = np.sum(scale, axis=2)
+        row_scale *= ZOH_SCAN_RTOL
         finite = math.isfinite(float(row_scale.sum()))
-        if not (finite and (residual.reshape(2 * N * n, D) <= row_scale[:, None]).all()):
+        if not (finite and (residual <= row_scale[:, :, None]).all()):
             return None
 
         ts = data.t - s.t0
@@ -791,51 +825,56 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         t = ts[:N]
         q00, q01, q11 = float(hQ[0, n, n]), float(hQ[0, n, n + 1]), float(hQ[0, n + 1, n + 1])
         inc = increments[0, :N]
-        np.multiply(C[0, :, n + 1, n + 1], t, out=inc)
-        inc += 2.0 * C[0, :, n, n + 1]
+        np.multiply(C[0, n + 1, n + 1], t, out=inc)
+        inc += 2.0 * C[0, n, n + 1]
         inc *= t
-        inc += C[0, :, n, n]
+        inc += C[0, n, n]
         if q01 != 0.0 or q11 != 0.0:  # a moving obstacle: d(s) = d0 + d1 s + d2 s²
             inc -= t * (2.0 * q01 + t * q11)
         np.subtract(q00, inc, out=inc)
         inc = increments[1, :N]
-        np.add(C[1, :, n, n], C[1, :, n + 1, n + 1], out=inc)
+        np.add(C[1, n, n], C[1, n + 1, n + 1], out=inc)
         for i in range(n + 2, D):
-            inc += C[1, :, i, i]
+            inc += C[1, i, i]
         np.subtract(sum(hQ[1, n:, n:].diagonal().tolist()), inc, out=inc)
         constants = np.cumsum(increments[:, ::-1], axis=1)[:, ::-1]
 
         # Feed-forward k_k = K_a a_k: the centre's in column 0 (a = (1, s)), the shape's K_a (a = e_c).
-        kff = np.zeros((2, N, m, n))
-        k_center = kff[0, :, :, 0]
-        np.multiply(K[0, :, :, n + 1], t[:, None], out=k_center)
-        k_center += K[0, :, :, n]
-        kff[1] = K[1, :, :, n:]
-        e = np.matmul(kff.reshape(2 * N, m * n), pl.neg_dyn_B).reshape(2, N, n, n)  # −B_d k
+        kff = np.zeros((2, m, n, N))
+        k_center = kff[0, :, 0]
+        np.multiply(K[0, :, n + 1], t, out=k_center)
+        k_center += K[0, :, n]
+        kff[1] = K[1, :, n:]
+        e = np.matmul(pl.neg_B_d, kff.reshape(2, m, n * N)).reshape(2, n, n, N)  # −B_d k
         # x_k = X_xx,k (X_xx,0⁻¹ x_0 + Σ_{i<k} X_xx,i+1⁻¹ e_i)
-        Xi = np.swapaxes(Xi_T, -1, -2)
-        acc = np.empty((2, N + 1, n, n))
-        x0 = np.zeros((2, n, n))
-        x0[0, :, 0] = s.q0
-        x0[1] = s.X0
-        np.matmul(Xi[:, 0], x0, out=acc[:, 0])
-        np.matmul(Xi[:, 1:], e, out=acc[:, 1:])
-        np.cumsum(acc, axis=1, out=acc)
-        x = np.matmul(np.swapaxes(V[:, :, :, :n], -1, -2), acc)
-        W = np.matmul(K[..., :n], x[:, :N])
+        Xi = np.swapaxes(Xi_T, 1, 2)
+        acc = np.empty((2, n, n, N + 1))
+        # z0 = (x0, 2 a0): for the centre x0 = q0 e_1ᵀ, a0 = e_1 e_1ᵀ; for the shape x0 = X0, a0 = I.
+        z0 = np.zeros((2, D, n))
+        z0[0, :n, 0] = s.q0
+        z0[0, n, 0] = 2.0
+        z0[1, :n] = s.X0
+        z0[1, n:] = 2.0 * _eye(n)
+        x0 = z0[:, :n]
+        np.matmul(Xi[..., 0], x0, out=acc[..., 0])
+        _bmm(Xi[..., 1:], e, out=acc[..., 1:])
+        np.cumsum(acc, axis=-1, out=acc)
+        x = _bmm(np.swapaxes(V[:, :, :n], 1, 2), acc)
+        W = _bmm(K[:, :, :n], x[..., :N])
         W += kff
         np.negative(W, out=W)
         # The closed loop must satisfy x_{k+1} = A_d x_k + B_d w_k with the controls reported.
-        step = np.matmul(x.reshape(2 * (N + 1), n * n), pl.dyn_A).reshape(2, N + 1, n, n)[:, :N]
-        step += np.matmul(W.reshape(2 * N, m * n), pl.dyn_B).reshape(2, N, n, n)
-        step -= x[:, 1:]
+        step = np.matmul(pl.A_d, x.reshape(2, n, n * (N + 1))).reshape(2, n, n, N + 1)[..., :N]
+        step -= np.matmul(pl.neg_B_d, W.reshape(2, m, n * N)).reshape(2, n, n, N)
+        step -= x[..., 1:]
         size = float(np.abs(x).max())
         exact = math.isfinite(size) and float(np.abs(step).max()) <= ROLLOUT_RTOL * max(size, 1.0)
-        # V_0 = tr(x0ᵀ P x0) + 2 tr(x0ᵀ L a0) + c_0 per part (a0 = e_1 for the centre, I for the shape).
-        value = _value_at_start(Ps[:, 0].tolist(), s.q0.tolist(), s.X0.tolist(), n)
-        value += float(constants[0, 0]) + float(constants[1, 0])
+        # V_0 = tr(x0ᵀ P x0) + 2 tr(x0ᵀ L a0) + c_0, summed over the two parts.
+        value = float(np.vdot(x0, np.matmul(Ps[..., 0], z0))) + float(constants[:, 0].sum())
 
-    Pc, Px = Ps[0], Ps[1]
+    # Back to step-first layouts for the tables.
+    Pc, Px = Ps.transpose(0, 3, 1, 2).copy()
+    KA = K.transpose(0, 3, 1, 2).copy()
     solution = RiccatiSolution(
         integrator="zoh",
         t=data.t,
@@ -845,10 +884,10 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         S=Px[:, :, :n],
         R=Px[:, :, n:],
         m=constants[1],
-        K_center=K[0, :, :, :n],
-        k_center=k_center,
-        K_shape=K[1, :, :, :n],
-        k_shape=K[1, :, :, n:],
+        K_center=KA[0, :, :, :n],
+        k_center=np.ascontiguousarray(k_center.T),
+        K_shape=KA[1, :, :, :n],
+        k_shape=KA[1, :, :, n:],
         A_d=pl.A_d,
         B_d=pl.B_d,
     )
@@ -856,10 +895,10 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
     if exact:
         trajectory = Trajectory(
             t=data.t,
-            q=np.ascontiguousarray(x[0, :, :, 0]),
-            X=x[1],
-            u=np.ascontiguousarray(W[0, :, :, 0]),
-            U=W[1],
+            q=np.ascontiguousarray(x[0, :, 0].T),
+            X=x[1].transpose(2, 0, 1).copy(),
+            u=np.ascontiguousarray(W[0, :, 0].T),
+            U=W[1].transpose(2, 0, 1).copy(),
         )
     return _Scan(solution, trajectory, value)
 
