@@ -608,9 +608,9 @@ class _Plant:
     left: FloatArray
     #: ``(2, D, D)``: ``A_aug``.
     A_aug: FloatArray
-    #: ``(2, 2nD + mD + m², 2nD)``: ``[vec(P̂_k); vec(P̂_{k+1})] ↦ [vec(P_k); vec(P_k − A_dᵀP_{k+1}A_aug);
-    #: vec(B_dᵀP_{k+1}A_aug); vec(B_dᵀP_{k+1}B̃)]`` on the rows ``x`` of ``P_aug`` (``B̃ = [B_d; 0]``):
-    #: ``P̂`` as computed, ``P`` with its block ``xx`` symmetrised.
+    #: ``(2, nD + mD + m², nD)``: ``vec(P̂_{k+1}) ↦ [vec(−A_dᵀP_{k+1}A_aug); vec(B_dᵀP_{k+1}A_aug);
+    #: vec(B_dᵀP_{k+1}B̃)]`` on the rows ``x`` of ``P_aug`` (``B̃ = [B_d; 0]``): ``P̂`` as computed,
+    #: ``P`` with its block ``xx`` symmetrised.
     sandwich: FloatArray
     #: ``−B_d``.
     neg_B_d: FloatArray
@@ -664,12 +664,9 @@ def _plant_cached(A: FloatArray, B: FloatArray, h: float) -> _Plant:
     B_aug = np.zeros((D, m))
     B_aug[:n] = B_d
     sym = _row_symmetriser(n)
-    sandwich = np.zeros((2, 2 * nD, 2 * nD + m * D + m * m))
+    sandwich = np.zeros((2, nD, nD + m * D + m * m))
     for part, Aa in enumerate(A_aug):
-        sandwich[part, :nD, :nD] = sandwich[part, :nD, nD : 2 * nD] = sym
-        sandwich[part, nD:, nD:] = sym @ np.concatenate(
-            [-_kron(A_d, Aa), _kron(B_d, Aa), _kron(B_d, B_aug)], axis=1
-        )
+        sandwich[part] = sym @ np.concatenate([-_kron(A_d, Aa), _kron(B_d, Aa), _kron(B_d, B_aug)], axis=1)
     plant = _Plant(
         A_d=A_d,
         B_d=B_d,
@@ -791,23 +788,23 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
             if L <= N:
                 power = power @ power
         Xi_T, _ = _inv_small_last(V[:, :, :n])  # X_xx⁻ᵀ
-        # Column k of Pw: [P̂_k; P̂_{k+1}] (rows x of P_aug; P̂_{N+1} = 0), for one GEMM per part.
-        Pw = np.empty((2, 2 * nD, N + 1))
-        _bmm(Xi_T, V[:, :, D:], out=Pw[:, :nD].reshape(2, n, D, N + 1))
-        Pw[:, nD:, :N] = Pw[:, :nD, 1:]
-        Pw[:, nD:, N] = 0.0
-        out = np.matmul(pl.sandwich, Pw)
-        out[:, 2 * nD + m * D :: m + 1, :N] += hw[:, None, None]  # the diagonal of H
-        Ps = out[:, :nD].reshape(2, n, D, N + 1)  # [P | L]_k
-        BPA = out[:, 2 * nD : 2 * nD + m * D, :N].reshape(2, m, D, N)  # B_dᵀ P_{k+1} A_aug
-        H = out[:, 2 * nD + m * D :, :N].reshape(2, m, m, N)  # h w I + B_dᵀ P_{k+1} B_d
+        Ph = _bmm(Xi_T, V[:, :, D:])  # P̂: [P | L]_k as computed
+        Ps = Ph.copy()  # [P | L]_k with P symmetrised
+        np.add(Ph[:, :, :n], np.swapaxes(Ph[:, :, :n], 1, 2), out=Ps[:, :, :n])
+        Ps[:, :, :n] *= 0.5
+        # Column k: −(A_dᵀ P A_aug)_x, B_dᵀ P A_aug, B_dᵀ P B̃ at P = P_aug,k+1, one GEMM per part.
+        out = np.matmul(pl.sandwich, Ph[..., 1:].reshape(2, nD, N))
+        out[:, nD + m * D :: m + 1] += hw[:, None, None]  # the diagonal of H
+        BPA = out[:, nD : nD + m * D].reshape(2, m, D, N)  # B_dᵀ P_{k+1} A_aug
+        H = out[:, nD + m * D :].reshape(2, m, m, N)  # h w I + B_dᵀ P_{k+1} B_d
         H_inv, det = _inv_small_last(H)
         if not _positive_definite_last(H, det, _PD_RTOL * hw):
             return None
         K = _bmm(H_inv, BPA)  # (2, m, D, N): u = −K (x, a)
         C = _bmm(np.swapaxes(BPA, 1, 2), K)  # (B̃ᵀP'A)ᵀ K
         # [P | L]_k = (hQ + A_augᵀ P_aug,k+1 A_aug)_x − C_x, row by row relative to the row's terms.
-        residual = out[:, nD : 2 * nD, :N].reshape(2, n, D, N) - hQ[:, :n, :, None]
+        residual = out[:, :nD].reshape(2, n, D, N) - hQ[:, :n, :, None]
+        residual += Ps[..., :N]
         residual += C[:, :n]
         np.abs(residual, out=residual)
         scale = np.abs(C[:, :n])
