@@ -670,3 +670,28 @@ def test_scan_steps_its_closed_loop_when_the_summed_one_misses_the_dynamics(
         a, b = getattr(stepped.trajectory, name), getattr(summed.trajectory, name)
         assert np.max(np.abs(a - b)) <= 1e-11 * max(1.0, np.max(np.abs(b))), name
     assert stepped.cost == pytest.approx(summed.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("r", [1, 2, 3, 4])
+def test_the_scans_small_inverses_and_definiteness_test_match_numpy(r: int) -> None:
+    from ellipsoid_ros.core import riccati
+
+    rng = np.random.default_rng(r)
+    A = rng.normal(size=(2, 7, r, r))
+    spd = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(r)
+    indefinite = spd.copy()
+    indefinite[1, 3] -= 2.0 * np.linalg.eigvalsh(spd[1, 3])[-1] * np.eye(r)
+    for stack in (spd, indefinite):
+        last = np.ascontiguousarray(np.moveaxis(stack, 1, -1))  # (2, r, r, K): the scan's layout
+        inv, det = riccati._inv_small(last)
+        np.testing.assert_allclose(np.moveaxis(inv, -1, 1), np.linalg.inv(stack), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(det, np.linalg.det(stack), rtol=1e-9)
+        floor = np.full(2, 1e-12)
+        expected = bool(np.all(np.linalg.eigvalsh(stack)[..., 0] > 1e-12))
+        assert riccati._positive_definite(last, det, floor) is expected
+    assert not riccati._positive_definite(np.moveaxis(indefinite, 1, -1), np.linalg.det(indefinite), floor)
+    # A singular matrix gives non-finite entries (which the scan's checks refuse), not an exception.
+    singular = np.zeros((2, r, r, 3))
+    with np.errstate(all="ignore"):
+        inv, det = riccati._inv_small(singular)
+    assert not np.isfinite(inv).all()

@@ -499,49 +499,6 @@ def _eye(n: int) -> FloatArray:
     return eye
 
 
-def _inv_small(M: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Inverses and determinants of a stack of ``r × r`` matrices; adjugate closed forms for ``r ≤ 3``.
-
-    Used only where a residual check follows, so the adjugate's weaker conditioning is caught.
-    """
-    r = M.shape[-1]
-    if r > 3:
-        return np.asarray(np.linalg.inv(M), dtype=np.float64), np.asarray(np.linalg.det(M), dtype=np.float64)
-    if r == 1:
-        return np.asarray(1.0 / M, dtype=np.float64), np.asarray(M[..., 0, 0], dtype=np.float64)
-    flat = M.reshape((*M.shape[:-2], r * r))
-    if r == 2:
-        det = flat[..., 0] * flat[..., 3] - flat[..., 1] * flat[..., 2]
-        adj = flat[..., _ADJ2[0]] * _ADJ2[1]
-    else:
-        a, b, c, d = _ADJ3
-        adj = flat[..., a] * flat[..., b] - flat[..., c] * flat[..., d]
-        det = np.einsum("...j,...j->...", flat[..., :3], adj[..., ::3])
-    adj /= det[..., None]
-    return adj.reshape(M.shape), det
-
-
-def _positive_definite(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
-    """Whether every ``H (2, …, r, r)`` has LDLᵀ pivots above ``floor (2,)`` (``det``: its determinants).
-
-    For ``r ≤ 3`` the pivots are ratios of successive leading minors (the last one is ``det``).
-    """
-    r = H.shape[-1]
-    floor = floor.reshape((2,) + (1,) * (H.ndim - 3))
-    if r > 3:
-        with np.errstate(invalid="ignore"):
-            return bool(np.all(np.linalg.eigvalsh(np.where(np.isfinite(H), H, np.nan))[..., 0] > floor))
-    m1 = H[..., 0, 0]
-    ok = m1 > floor  # NaN fails every comparison
-    if r == 2:
-        ok &= det > floor * m1
-    elif r == 3:
-        m2 = m1 * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
-        ok &= m2 > floor * m1
-        ok &= det > floor * m2
-    return bool(ok.all())
-
-
 # The scan's per-step matrices are stored batch-last, ``(2, r, c, K)``: entry ``(i, j)`` of step
 # ``k`` at ``[:, i, j, k]``, so that a product of ``K`` small matrices is one ``einsum`` whose inner
 # loop runs along contiguous rows of ``K``, and an inverse a few elementwise operations on them
@@ -554,12 +511,20 @@ def _bmm(a: FloatArray, b: FloatArray, out: FloatArray | None = None) -> FloatAr
     return np.asarray(np.einsum("pijk,pjlk->pilk", a, b, out=out), dtype=np.float64)
 
 
-def _inv_small_last(M: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """:func:`_inv_small` for matrices stored batch-last, ``M (2, r, r, K)``; determinants ``(2, K)``."""
+def _inv_small(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverses and determinants (``(2, K)``) of the batch-last ``M (2, r, r, K)``; adjugates for ``r ≤ 3``.
+
+    Used only where a residual check follows, so the adjugate's weaker conditioning is caught
+    (and a singular matrix, whose inverse has non-finite entries here, fails it).
+    """
     r, K = M.shape[1], M.shape[-1]
     if r > 3:
-        inv, det = _inv_small(np.moveaxis(M, -1, 1))
-        return np.moveaxis(inv, 1, -1), det
+        stack = np.moveaxis(M, -1, 1)
+        try:
+            inverse = np.asarray(np.moveaxis(np.linalg.inv(stack), 1, -1), dtype=np.float64)
+            return inverse, np.asarray(np.linalg.det(stack), dtype=np.float64)
+        except np.linalg.LinAlgError:
+            return np.full(M.shape, np.nan), np.full((2, K), np.nan)
     if r == 1:
         return np.asarray(1.0 / M, dtype=np.float64), np.asarray(M[:, 0, 0], dtype=np.float64)
     flat = M.reshape(2, r * r, K)
@@ -574,12 +539,18 @@ def _inv_small_last(M: FloatArray) -> tuple[FloatArray, FloatArray]:
     return adj.reshape(M.shape), det
 
 
-def _positive_definite_last(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
-    """:func:`_positive_definite` for matrices stored batch-last, ``H (2, r, r, K)``, ``det (2, K)``."""
+def _positive_definite(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
+    """Whether every batch-last ``H (2, r, r, K)`` has LDLᵀ pivots above ``floor (2,)`` (``det (2, K)``).
+
+    For ``r ≤ 3`` the pivots are ratios of successive leading minors (the last one is ``det``).
+    """
     r = H.shape[1]
-    if r > 3:
-        return _positive_definite(np.moveaxis(H, -1, 1), det, floor)
     floor = floor[:, None]
+    if r > 3:
+        stack = np.moveaxis(H, -1, 1)
+        with np.errstate(invalid="ignore"):
+            lowest = np.linalg.eigvalsh(np.where(np.isfinite(stack), stack, np.nan))[..., 0]
+            return bool(np.all(lowest > floor))
     m1 = H[:, 0, 0]
     ok = m1 > floor  # NaN fails every comparison
     if r == 2:
@@ -787,7 +758,7 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
             L *= 2
             if L <= N:
                 power = power @ power
-        Xi_T, _ = _inv_small_last(V[:, :, :n])  # X_xx⁻ᵀ
+        Xi_T, _ = _inv_small(V[:, :, :n])  # X_xx⁻ᵀ
         Ph = _bmm(Xi_T, V[:, :, D:])  # P̂: [P | L]_k as computed
         Ps = Ph.copy()  # [P | L]_k with P symmetrised
         np.add(Ph[:, :, :n], np.swapaxes(Ph[:, :, :n], 1, 2), out=Ps[:, :, :n])
@@ -797,8 +768,8 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         out[:, nD + m * D :: m + 1] += hw[:, None, None]  # the diagonal of H
         BPA = out[:, nD : nD + m * D].reshape(2, m, D, N)  # B_dᵀ P_{k+1} A_aug
         H = out[:, nD + m * D :].reshape(2, m, m, N)  # h w I + B_dᵀ P_{k+1} B_d
-        H_inv, det = _inv_small_last(H)
-        if not _positive_definite_last(H, det, _PD_RTOL * hw):
+        H_inv, det = _inv_small(H)
+        if not _positive_definite(H, det, _PD_RTOL * hw):
             return None
         K = _bmm(H_inv, BPA)  # (2, m, D, N): u = −K (x, a)
         C = _bmm(np.swapaxes(BPA, 1, 2), K)  # (B̃ᵀP'A)ᵀ K
