@@ -98,6 +98,10 @@ def test_setpoints_arrive_at_the_publish_rate(tmp_path: Path, start_node: Any, w
     watch.wait_for(lambda: len(setpoints) >= 5, 30.0, "the first setpoints")
     # The solver process keeps the memory its solves free (glibc, as on these machines).
     planner.wait_for_log(r"solver process heap: freed memory kept \(glibc", 30.0)
+    # The probe did not spin while the log was polled: the setpoints of that time wait in its
+    # reader's queue (up to the QoS depth) and would all arrive at the window's start, a burst
+    # that inflates the rate (111 messages in 2 s once). Take them before the window opens.
+    watch.spin_for(0.5)
     first = len(setpoints)
     watch.spin_for(2.0)  # a measuring window, not synchronisation
     window = setpoints[first:]
