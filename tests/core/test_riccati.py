@@ -621,10 +621,16 @@ def test_moving_obstacle_enters_through_its_position_on_the_grid() -> None:
 )
 def test_log_depth_scan_agrees_with_the_plain_loop_to_rounding(n: int, m: int, seed: int, steps: int) -> None:
     s = make_scenario(n=n, m=m, steps=steps, seed=seed, weights=Weights(1.0, 0.8, 0.0, 0.3, 1000.0, 500.0))
+    from ellipsoid_ros.core import riccati
+
     fast = solve_paper(s, certify_result=False)
     slow = solve_paper(s, certify_result=False, zoh_scheme="sequential")
     assert fast.details["zoh_scheme"] == "scan" and slow.details["zoh_scheme"] == "sequential"
+    scan = riccati._sweep_zoh_scan(riccati._data(s))
+    assert scan is not None and scan.trajectory is not None  # the summed closed loop is compared
     a, b = fast.details["riccati"], slow.details["riccati"]
+    for name in ("P", "S"):  # symmetrised, as the loop's
+        np.testing.assert_array_equal(getattr(a, name), np.swapaxes(getattr(a, name), -1, -2), name)
     for name in ("P", "p", "S", "R", "K_center", "k_center", "K_shape", "k_shape"):
         x, y = getattr(a, name), getattr(b, name)
         assert np.max(np.abs(x - y)) <= 1e-11 * np.max(np.abs(y)), name
@@ -660,7 +666,8 @@ def test_scan_steps_its_closed_loop_when_the_summed_one_misses_the_dynamics(
     s = make_scenario(n=3, m=2, steps=60, seed=6)
     summed = solve_paper(s, certify_result=False)
     # A dynamics check that nothing passes: the scan keeps its value function and gains, and the
-    # closed loop is stepped with them instead of summed.
+    # closed loop is stepped with them instead of summed (one step at a time: the prefix scan of
+    # `_rollout`, held to the same tolerance, is refused too).
     monkeypatch.setattr(riccati, "ROLLOUT_RTOL", -1.0)
     scan = riccati._sweep_zoh_scan(riccati._data(s))
     assert scan is not None and scan.trajectory is None
@@ -681,15 +688,32 @@ def test_the_scans_small_inverses_and_definiteness_test_match_numpy(r: int) -> N
     spd = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(r)
     indefinite = spd.copy()
     indefinite[1, 3] -= 2.0 * np.linalg.eigvalsh(spd[1, 3])[-1] * np.eye(r)
-    for stack in (spd, indefinite):
+    cases = [(spd, True), (indefinite, False)]
+    # Indefinite with a positive first pivot: only the last pivot fails (r ≥ 2), or the second (r ≥ 3).
+    if r >= 2:
+        last_fails = spd.copy()
+        last_fails[0, 2] = np.eye(r)
+        last_fails[0, 2, -1, -2] = last_fails[0, 2, -2, -1] = 2.0
+        cases.append((last_fails, False))
+    if r >= 3:
+        second_fails = spd.copy()
+        second_fails[1, 5] = np.eye(r)
+        second_fails[1, 5, 0, 1] = second_fails[1, 5, 1, 0] = 2.0
+        cases.append((second_fails, False))
+    floor = np.full(2, 1e-12)
+    for stack, definite in cases:
         last = np.ascontiguousarray(np.moveaxis(stack, 1, -1))  # (2, r, r, K): the scan's layout
         inv, det = riccati._inv_small(last)
         np.testing.assert_allclose(np.moveaxis(inv, -1, 1), np.linalg.inv(stack), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(det, np.linalg.det(stack), rtol=1e-9)
-        floor = np.full(2, 1e-12)
-        expected = bool(np.all(np.linalg.eigvalsh(stack)[..., 0] > 1e-12))
-        assert riccati._positive_definite(last, det, floor) is expected
-    assert not riccati._positive_definite(np.moveaxis(indefinite, 1, -1), np.linalg.det(indefinite), floor)
+        assert bool(np.all(np.linalg.eigvalsh(stack)[..., 0] > 1e-12)) is definite
+        assert riccati._positive_definite(last, det, floor) is definite
+    # A non-finite entry fails the test, at every size, and raises nothing.
+    broken = np.ascontiguousarray(np.moveaxis(spd, 1, -1))
+    broken[1, 0, 0, 4] = np.nan
+    broken[0, -1, -1, 1] = np.inf
+    with np.errstate(all="ignore"):
+        assert not riccati._positive_definite(broken, riccati._inv_small(broken)[1], floor)
     # A singular matrix gives non-finite entries (which the scan's checks refuse), not an exception.
     singular = np.zeros((2, r, r, 3))
     with np.errstate(all="ignore"):

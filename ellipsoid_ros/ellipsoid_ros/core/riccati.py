@@ -540,17 +540,18 @@ def _inv_small(M: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def _positive_definite(H: FloatArray, det: FloatArray, floor: FloatArray) -> bool:
-    """Whether every batch-last ``H (2, r, r, K)`` has LDLᵀ pivots above ``floor (2,)`` (``det (2, K)``).
+    """Whether every batch-last ``H (2, r, r, K)`` is positive definite with a margin ``floor (2,)``.
 
-    For ``r ≤ 3`` the pivots are ratios of successive leading minors (the last one is ``det``).
+    For ``r ≤ 3``: its LDLᵀ pivots, ratios of successive leading minors (the last one is
+    ``det (2, K)``), are above ``floor``; for ``r > 3``: its smallest eigenvalue is. A non-finite
+    entry fails either way.
     """
     r = H.shape[1]
     floor = floor[:, None]
     if r > 3:
-        stack = np.moveaxis(H, -1, 1)
-        with np.errstate(invalid="ignore"):
-            lowest = np.linalg.eigvalsh(np.where(np.isfinite(stack), stack, np.nan))[..., 0]
-            return bool(np.all(lowest > floor))
+        if not np.isfinite(H).all():  # (LAPACK's eigenvalue solver raises on NaN)
+            return False
+        return bool(np.all(np.linalg.eigvalsh(np.moveaxis(H, -1, 1))[..., 0] > floor))
     m1 = H[:, 0, 0]
     ok = m1 > floor  # NaN fails every comparison
     if r == 2:
@@ -831,12 +832,14 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         W = _bmm(K[:, :, :n], x[..., :N])
         W += kff
         np.negative(W, out=W)
-        # The closed loop must satisfy x_{k+1} = A_d x_k + B_d w_k with the controls reported.
+        # The closed loop must start at x0 and satisfy x_{k+1} = A_d x_k + B_d w_k with the
+        # controls reported.
         step = np.matmul(pl.A_d, x.reshape(2, n, n * (N + 1))).reshape(2, n, n, N + 1)[..., :N]
         step -= np.matmul(pl.neg_B_d, W.reshape(2, m, n * N)).reshape(2, n, n, N)
         step -= x[..., 1:]
+        miss = max(float(np.abs(step).max()), float(np.abs(x[..., 0] - x0).max()))
         size = float(np.abs(x).max())
-        exact = math.isfinite(size) and float(np.abs(step).max()) <= ROLLOUT_RTOL * max(size, 1.0)
+        exact = math.isfinite(size) and miss <= ROLLOUT_RTOL * max(size, 1.0)
         # V_0 = tr(x0ᵀ P x0) + 2 tr(x0ᵀ L a0) + c_0, summed over the two parts.
         value = float(np.vdot(x0, np.matmul(Ps[..., 0], z0))) + float(constants[:, 0].sum())
 
