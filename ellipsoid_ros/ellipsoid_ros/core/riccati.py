@@ -835,7 +835,7 @@ def _sweep_zoh_scan(data: _Data) -> _Scan | None:
         # The closed loop must start at x0 and satisfy x_{k+1} = A_d x_k + B_d w_k with the
         # controls reported.
         step = np.matmul(pl.A_d, x.reshape(2, n, n * (N + 1))).reshape(2, n, n, N + 1)[..., :N]
-        step -= np.matmul(pl.neg_B_d, W.reshape(2, m, n * N)).reshape(2, n, n, N)
+        step += np.matmul(pl.B_d, W.reshape(2, m, n * N)).reshape(2, n, n, N)
         step -= x[..., 1:]
         miss = max(float(np.abs(step).max()), float(np.abs(x[..., 0] - x0).max()))
         size = float(np.abs(x).max())
